@@ -1,0 +1,130 @@
+"""The `ihoi` command: reconstruct images, benchmark, and the data/model/bag tools."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+# Modules that add their own subcommands with `register(subparsers)`.
+_SUBCOMMAND_MODULES = ('ihoi_core.data.cli', 'ihoi_core.sdf.cli', 'ihoi_core.bag_cli')
+
+
+def _add_camera_args(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group('camera intrinsics (default: focal = longer image side)')
+    for name in ('fx', 'fy', 'cx', 'cy'):
+        group.add_argument(f'--{name}', type=float, default=None, help=f'{name} in pixels')
+
+
+def _add_pipeline_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--hand', choices=('largest', 'right', 'left'), default='largest',
+                        help='which hand gets the object when several are visible')
+    parser.add_argument('--checkpoint', default='',
+                        help="object model weights: '' = shipped weights, 'none' = hands only")
+    _add_camera_args(parser)
+
+
+def _intrinsics(args, width: int, height: int):
+    from ihoi_core.types import CameraIntrinsics
+    values = [args.fx, args.fy, args.cx, args.cy]
+    if all(v is None for v in values):
+        return None
+    default = CameraIntrinsics.default_for(width, height)
+    fx = args.fx if args.fx is not None else (args.fy or default.fx)
+    fy = args.fy if args.fy is not None else fx
+    cx = args.cx if args.cx is not None else default.cx
+    cy = args.cy if args.cy is not None else default.cy
+    return CameraIntrinsics(fx, fy, cx, cy, width, height)
+
+
+def build_pipeline(args):
+    """Pipeline from the common CLI flags; raises FileNotFoundError/ValueError with a message."""
+    from ihoi_core.object_loading import load_object_model
+    from ihoi_core.pipeline import Pipeline, PipelineConfig
+    return Pipeline(PipelineConfig(hand=args.hand), load_object_model(args.checkpoint))
+
+
+def cmd_reconstruct(args) -> int:
+    from ihoi_core.export import result_to_dict, write_mesh
+    from ihoi_core.image_io import read_image_rgb
+    from ihoi_core.overlay import draw_overlay
+    from ihoi_core.types import InputError
+    pipeline = build_pipeline(args)
+    out_root = Path(args.output)
+    failures = 0
+    for index, name in enumerate(args.images):
+        out = out_root / Path(name).stem
+        if len(args.images) != len({Path(n).stem for n in args.images}):
+            out = out_root / f'{index:04d}_{Path(name).stem}'
+        try:
+            image = read_image_rgb(name)
+            result = pipeline(image, _intrinsics(args, image.shape[1], image.shape[0]))
+        except (InputError, OSError) as err:
+            print(f'{name}: skipped: {err}', file=sys.stderr)
+            failures += 1
+            continue
+        out.mkdir(parents=True, exist_ok=True)
+        if result.hand is not None:
+            write_mesh(out / 'hand.ply', result.hand.c_mesh_vertices, result.hand.mesh_faces)
+        if result.object_mesh is not None:
+            write_mesh(out / 'object.ply', result.object_mesh.c_vertices, result.object_mesh.faces)
+        draw = draw_overlay(image, result)
+        import cv2
+        cv2.imwrite(str(out / 'overlay.png'), draw[..., ::-1])
+        summary = result_to_dict(result)
+        summary['image'] = str(name)
+        (out / 'result.json').write_text(json.dumps(summary, indent=1))
+        hand = result.hand
+        found = (f'{hand.handedness} hand, reprojection {hand.reprojection_error_px:.1f} px'
+                 if hand else 'no hand')
+        print(f'{name}: {found}; object: {result.object_status}; '
+              f'{result.timings_ms["total"]:.0f} ms -> {out}')
+    pipeline.close()
+    return 1 if failures == len(args.images) else 0
+
+
+def cmd_bench(args) -> int:
+    from ihoi_core.bench import run_bench
+    report = run_bench(build_pipeline(args), args.image, args.repeats)
+    print(report.table())
+    if args.json:
+        Path(args.json).write_text(json.dumps(report.to_dict(), indent=1))
+        print(f'wrote {args.json}')
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='ihoi', description=__doc__)
+    sub = parser.add_subparsers(dest='command', required=True)
+    p = sub.add_parser('reconstruct', help='hand and object from images -> PLY, overlay, JSON')
+    p.add_argument('images', nargs='+', help='image files (jpg, png, ...)')
+    p.add_argument('-o', '--output', required=True, help='output folder (one subfolder per image)')
+    _add_pipeline_args(p)
+    p.set_defaults(func=cmd_reconstruct)
+    p = sub.add_parser('bench', help='per-stage latency on the embedded sample image')
+    p.add_argument('--image', default='', help='image to time instead of the embedded sample')
+    p.add_argument('--repeats', type=int, default=30, help='timed runs after 3 warm-up runs')
+    p.add_argument('--json', default='', help='also write the figures to this JSON file')
+    _add_pipeline_args(p)
+    p.set_defaults(func=cmd_bench)
+    for module in _SUBCOMMAND_MODULES:
+        try:
+            importlib.import_module(module).register(sub)
+        except ModuleNotFoundError as err:
+            if not module.startswith(err.name or "?"):
+                raise
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (FileNotFoundError, ValueError) as err:  # missing weights, bad flags: one clear line
+        print(f'ihoi {args.command}: error: {err}', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

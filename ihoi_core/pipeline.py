@@ -1,0 +1,117 @@
+"""The per-image pipeline: detect hands, fit the hand model, reconstruct the held object."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ihoi_core.geometry import transform_points
+from ihoi_core.hand_fit import HandFitConfig, fit_hand
+from ihoi_core.hand_mesh import hand_mesh, mirror_faces
+from ihoi_core.mediapipe_hands import DetectorConfig, HandDetection, MediaPipeHands
+from ihoi_core.types import CameraIntrinsics, HandResult, InputError, ObjectModel, PipelineResult
+
+HAND_CHOICES = ('largest', 'right', 'left')
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """What the pipeline does per image."""
+
+    hand: str = 'largest'  # which hand gets the object: 'largest', 'right' or 'left'
+    max_image_pixels: int = 4096 * 4096  # larger images are rejected (InputError)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    fit: HandFitConfig = field(default_factory=HandFitConfig)
+
+    def __post_init__(self):
+        if self.hand not in HAND_CHOICES:
+            raise ValueError(f'hand must be one of {HAND_CHOICES}, got {self.hand!r}')
+
+
+def validate_image(image_rgb: np.ndarray, max_pixels: int) -> np.ndarray:
+    """Check an RGB image; returns it C-contiguous. Raises InputError naming the problem."""
+    if not isinstance(image_rgb, np.ndarray):
+        raise InputError(f'image must be a numpy array, got {type(image_rgb).__name__}')
+    if image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
+        raise InputError(f'image must be (H, W, 3) RGB, got shape {image_rgb.shape}')
+    if image_rgb.dtype != np.uint8:
+        raise InputError(f'image must be uint8, got {image_rgb.dtype}')
+    h, w = image_rgb.shape[:2]
+    if h == 0 or w == 0:
+        raise InputError(f'image is empty ({w}x{h})')
+    if h * w > max_pixels:
+        raise InputError(f'image {w}x{h} exceeds the limit of {max_pixels} pixels')
+    return np.ascontiguousarray(image_rgb)
+
+
+def choose_hand(hands: list[HandResult], policy: str) -> HandResult | None:
+    """The hand that gets the object: the largest, or the largest of the requested side."""
+    if policy != 'largest':
+        hands = [h for h in hands if h.handedness == policy]
+    return max(hands, key=lambda h: h.box_size_px, default=None)
+
+
+class Pipeline:
+    """Image in, fitted hands and the held object's mesh out. One instance per thread."""
+
+    def __init__(self, config: PipelineConfig = PipelineConfig(),
+                 object_model: ObjectModel | None = None, detector: MediaPipeHands | None = None):
+        self.config = config
+        self.object_model = object_model
+        self.detector = detector or MediaPipeHands(config.detector)
+        self.mesh = hand_mesh()
+
+    def __call__(self, image_rgb: np.ndarray,
+                 intrinsics: CameraIntrinsics | None = None) -> PipelineResult:
+        image_rgb = validate_image(image_rgb, self.config.max_image_pixels)
+        h, w = image_rgb.shape[:2]
+        intrinsics = self._intrinsics_for(intrinsics, w, h)
+        timings = {}
+        start = time.perf_counter()
+        detections = self.detector.detect(image_rgb)
+        timings['detect'] = _ms_since(start)
+        start = time.perf_counter()
+        hands = [self._fit(det, intrinsics) for det in detections]
+        timings['fit'] = _ms_since(start)
+        result = PipelineResult(intrinsics, hands, choose_hand(hands, self.config.hand),
+                                timings_ms=timings)
+        if result.hand is None:
+            result.object_status = 'no hand'
+        elif self.object_model is not None:
+            start = time.perf_counter()
+            result.object_mesh, result.object_status = self.object_model.reconstruct(
+                image_rgb, intrinsics, result.hand)
+            timings['object'] = _ms_since(start)
+        timings['total'] = sum(timings.values())
+        return result
+
+    @staticmethod
+    def _intrinsics_for(intrinsics: CameraIntrinsics | None, w: int, h: int) -> CameraIntrinsics:
+        if intrinsics is None:
+            return CameraIntrinsics.default_for(w, h)
+        intrinsics.validate()
+        if (intrinsics.width, intrinsics.height) != (w, h):  # e.g. a resized image stream
+            return intrinsics.scaled_to(w, h)
+        return intrinsics
+
+    def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics) -> HandResult:
+        fit = fit_hand(det.keypoints_2d, det.world_keypoints, det.handedness, intrinsics,
+                       self.config.fit)
+        w_vertices = self.mesh.pose_np(fit.articulation, fit.scale)
+        faces = self.mesh.faces
+        if det.handedness == 'left':
+            # c_T_w of a left hand maps its mirrored wrist frame; mirror the model's mesh into it.
+            w_vertices = w_vertices * np.array([1.0, 1.0, -1.0], np.float32)
+            faces = mirror_faces(faces)
+        c_vertices = transform_points(fit.c_T_w, w_vertices).astype(np.float32)
+        return HandResult(det.handedness, det.score, fit.articulation, fit.scale, fit.c_T_w,
+                          det.keypoints_2d, fit.c_keypoints, fit.reprojection_error_px,
+                          c_vertices, faces)
+
+    def close(self) -> None:
+        self.detector.close()
+
+
+def _ms_since(start: float) -> float:
+    return (time.perf_counter() - start) * 1000.0

@@ -1,0 +1,102 @@
+"""Typed results passed between the pipeline stages, the CLI and the ROS node.
+
+Frames: `c_` camera optical frame (x right, y down, z forward, metres), `w_` a hand's wrist frame
+(see hand_model.py). `c_T_w` maps wrist-frame points to the camera frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+class InputError(ValueError):
+    """Bad input (image, intrinsics, message): the frame is skipped with this message."""
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics in pixels for an image of `width` x `height`."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    # Default when no CameraInfo or flag is given: focal length = the image's longer side in pixels
+    # (about 53 degrees horizontal field of view on a 4:3 image, typical of webcams), centred.
+    @classmethod
+    def default_for(cls, width: int, height: int) -> 'CameraIntrinsics':
+        focal = float(max(width, height))
+        return cls(focal, focal, width / 2.0, height / 2.0, int(width), int(height))
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 (the usual name)
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def validate(self) -> None:
+        values = (self.fx, self.fy, self.cx, self.cy)
+        if not all(np.isfinite(v) for v in values):
+            raise InputError(f'non-finite camera intrinsics {values}')
+        if self.fx <= 0 or self.fy <= 0:
+            raise InputError(f'camera focal lengths must be positive, got fx={self.fx}, fy={self.fy}')
+        if self.width <= 0 or self.height <= 0:
+            raise InputError(f'camera image size must be positive, got {self.width}x{self.height}')
+
+    def scaled_to(self, width: int, height: int) -> 'CameraIntrinsics':
+        """The same camera for an image resized to width x height."""
+        sx, sy = width / self.width, height / self.height
+        return CameraIntrinsics(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, width, height)
+
+
+@dataclass
+class HandResult:
+    """One fitted hand."""
+
+    handedness: str  # 'right' or 'left', as seen by a normal (non-mirrored) camera
+    score: float  # MediaPipe's handedness confidence, 0..1
+    articulation: np.ndarray  # (15, 3) axis-angle per joint, MANO order, radians (right-hand model)
+    scale: float  # hand size factor of the hand model (1.0 = 18.6 cm wrist to middle fingertip)
+    c_T_w: np.ndarray  # (4, 4) camera-from-wrist transform
+    keypoints_2d: np.ndarray  # (21, 2) detected image keypoints, pixels, MediaPipe order
+    c_keypoints: np.ndarray  # (21, 3) fitted hand model keypoints, camera frame, metres
+    reprojection_error_px: float  # mean distance between projected fitted and detected keypoints
+    c_mesh_vertices: np.ndarray  # (V, 3) posed hand surface, camera frame, metres
+    mesh_faces: np.ndarray  # (F, 3) int32 triangle indices, outward normals
+
+    @property
+    def box_size_px(self) -> float:
+        """Longer side of the detected keypoints' bounding box, pixels."""
+        return float((self.keypoints_2d.max(0) - self.keypoints_2d.min(0)).max())
+
+
+@dataclass
+class ObjectMesh:
+    """A reconstructed object surface."""
+
+    c_vertices: np.ndarray  # (V, 3) float32, camera frame, metres
+    faces: np.ndarray  # (F, 3) int32
+
+
+@dataclass
+class PipelineResult:
+    """Everything one image produced."""
+
+    intrinsics: CameraIntrinsics
+    hands: list[HandResult] = field(default_factory=list)  # every detected and fitted hand
+    hand: HandResult | None = None  # the hand chosen by the `hand` policy, or None
+    object_mesh: ObjectMesh | None = None
+    object_status: str = 'no object model'  # why object_mesh is None, or 'ok'
+    timings_ms: dict[str, float] = field(default_factory=dict)  # per stage, wall clock
+
+
+class ObjectModel(Protocol):
+    """The object stage: reconstructs the held object from the image and the fitted hand."""
+
+    def reconstruct(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
+                    hand: HandResult) -> tuple[ObjectMesh | None, str]:
+        """Returns the mesh in the camera frame (or None) and a status ('ok' or why not)."""
+        ...

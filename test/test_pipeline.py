@@ -1,0 +1,96 @@
+import numpy as np
+import pytest
+
+from ihoi_core.hand_model import forward_kinematics_np
+from ihoi_core.mediapipe_hands import HandDetection
+from ihoi_core.pipeline import Pipeline, PipelineConfig, choose_hand, validate_image
+from ihoi_core.types import CameraIntrinsics, InputError, ObjectMesh
+
+
+class _KnownHands:
+    """A detector that reports fixed hands: the pipeline's other stages stay real."""
+
+    def __init__(self, detections):
+        self.detections = detections
+
+    def detect(self, image_rgb):
+        return [HandDetection(d.keypoints_2d.copy(), d.world_keypoints.copy(), d.handedness,
+                              d.score) for d in self.detections]
+
+    def close(self):
+        pass
+
+
+def _detection(handedness, offset_x, size):
+    _, w_kp = forward_kinematics_np(np.zeros((15, 3)), size)
+    c_kp = w_kp @ np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1]]).T + [offset_x, 0.0, 0.5]
+    uv = c_kp[:, :2] / c_kp[:, 2:] * 640 + [320, 240]
+    if handedness == 'left':
+        uv[:, 0] = 640 - uv[:, 0]
+        c_kp[:, 0] *= -1
+    return HandDetection(uv, c_kp - c_kp.mean(0), handedness, 0.9)
+
+
+class _Sphere:
+    def reconstruct(self, image_rgb, intrinsics, hand):
+        return ObjectMesh(hand.c_keypoints[:3].astype(np.float32), np.array([[0, 1, 2]])), 'ok'
+
+
+@pytest.mark.parametrize('policy,expected', [('largest', 'left'), ('right', 'right'),
+                                              ('left', 'left')])
+def test_hand_choice(policy, expected):
+    dets = [_detection('right', 0.05, 0.9), _detection('left', -0.05, 1.2)]
+    pipe = Pipeline(PipelineConfig(hand=policy), _Sphere(), _KnownHands(dets))
+    result = pipe(np.zeros((480, 640, 3), np.uint8))
+    assert len(result.hands) == 2 and result.hand.handedness == expected
+    assert result.object_status == 'ok' and result.object_mesh is not None
+    assert set(result.timings_ms) == {'detect', 'fit', 'object', 'total'}
+
+
+def test_left_hand_mesh_is_a_proper_left_hand():
+    pipe = Pipeline(PipelineConfig(), None, _KnownHands([_detection('left', 0.0, 1.0)]))
+    hand = pipe(np.zeros((480, 640, 3), np.uint8)).hand
+    assert hand.handedness == 'left' and hand.reprojection_error_px < 1.0
+    assert np.linalg.det(hand.c_T_w[:3, :3]) == pytest.approx(1.0)
+    import trimesh
+    mesh = trimesh.Trimesh(hand.c_mesh_vertices, hand.mesh_faces, process=False)
+    assert mesh.volume > 0  # outward normals survive mirroring
+    # A left hand, back to the camera, fingers up: its thumb is on the image's right.
+    assert hand.c_keypoints[4, 0] > hand.c_keypoints[20, 0]
+    for tip in (4, 8, 12, 16, 20):  # the mirrored mesh wraps the mirrored keypoints
+        assert np.linalg.norm(hand.c_mesh_vertices - hand.c_keypoints[tip], axis=1).min() < 0.012
+
+
+def test_no_hand_means_no_object():
+    pipe = Pipeline(PipelineConfig(), _Sphere(), _KnownHands([]))
+    result = pipe(np.zeros((48, 64, 3), np.uint8))
+    assert result.hand is None and result.object_mesh is None and result.object_status == 'no hand'
+
+
+@pytest.mark.parametrize('image,message', [
+    (np.zeros((0, 10, 3), np.uint8), 'empty'),
+    (np.zeros((10, 10), np.uint8), 'shape'),
+    (np.zeros((10, 10, 3), np.float32), 'uint8'),
+    (np.zeros((5000, 5000, 3), np.uint8), 'exceeds'),
+    ('not an image', 'numpy'),
+])
+def test_bad_images_raise_input_error(image, message):
+    with pytest.raises(InputError, match=message):
+        validate_image(image, 4096 * 4096)
+
+
+def test_bad_intrinsics_raise_input_error():
+    pipe = Pipeline(PipelineConfig(), None, _KnownHands([]))
+    bad = CameraIntrinsics(float('nan'), 500.0, 320.0, 240.0, 640, 480)
+    with pytest.raises(InputError, match='non-finite'):
+        pipe(np.zeros((480, 640, 3), np.uint8), bad)
+
+
+def test_intrinsics_follow_a_resized_image():
+    pipe = Pipeline(PipelineConfig(), None, _KnownHands([]))
+    result = pipe(np.zeros((240, 320, 3), np.uint8), CameraIntrinsics(600, 600, 320, 240, 640, 480))
+    assert (result.intrinsics.fx, result.intrinsics.cx) == (300.0, 160.0)
+
+
+def test_choose_hand_empty():
+    assert choose_hand([], 'largest') is None
