@@ -91,16 +91,20 @@ class HandMesh:
     skin_weights: np.ndarray  # (V, 16) float32, rows sum to 1
     contact_regions: dict[str, np.ndarray]  # region name -> vertex ids
 
-    def pose(self, articulation: torch.Tensor, scale: torch.Tensor | float = 1.0) -> torch.Tensor:
-        """Posed vertices (B, V, 3) in the wrist frame for articulation (B, 15, 3) radians."""
+    def pose(self, articulation: torch.Tensor, scale: torch.Tensor | float = 1.0,
+             w_T_j: torch.Tensor | None = None) -> torch.Tensor:
+        """Posed vertices (B, V, 3) in the wrist frame for articulation (B, 15, 3) radians.
+
+        w_T_j: the articulation's joint frames at scale 1 when the caller already has them.
+        """
         dtype = articulation.dtype
-        w_T_j, _ = forward_kinematics(articulation, 1.0)
-        rest_T_j, _ = forward_kinematics(torch.zeros(1, 15, 3, dtype=dtype), 1.0)
-        skin_T = w_T_j @ torch.linalg.inv(rest_T_j)  # (B, 16, 4, 4) rest -> posed, per bone
+        if w_T_j is None:
+            w_T_j, _ = forward_kinematics(articulation, 1.0)
+        skin_T = w_T_j @ _rest_T_j_inv().to(dtype)  # (B, 16, 4, 4) rest -> posed, per bone
         weights = torch.as_tensor(self.skin_weights, dtype=dtype)
-        blended = torch.einsum('vj,bjkl->bvkl', weights, skin_T)  # (B, V, 4, 4)
+        blended = torch.einsum('vj,bjkl->bvkl', weights, skin_T[:, :, :3])  # (B, V, 3, 4)
         rest = torch.as_tensor(self.rest_vertices, dtype=dtype)
-        posed = (blended[..., :3, :3] @ rest[None, :, :, None])[..., 0] + blended[..., :3, 3]
+        posed = (blended[..., :3] @ rest[None, :, :, None])[..., 0] + blended[..., 3]
         scale_t = torch.as_tensor(scale, dtype=dtype).reshape(-1, 1, 1)
         return posed * scale_t
 
@@ -109,6 +113,13 @@ class HandMesh:
         art = torch.as_tensor(np.asarray(articulation, np.float32).reshape(1, 15, 3))
         with torch.no_grad():
             return self.pose(art, scale)[0].numpy()
+
+
+@lru_cache(maxsize=1)
+def _rest_T_j_inv() -> torch.Tensor:
+    """(16, 4, 4) inverse joint frames of the rest pose (float64)."""
+    rest_T_j, _ = forward_kinematics(torch.zeros(1, 15, 3, dtype=torch.float64), 1.0)
+    return torch.linalg.inv(rest_T_j[0])
 
 
 def _skin_weights(vertices: np.ndarray) -> np.ndarray:

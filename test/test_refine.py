@@ -1,0 +1,50 @@
+"""Refinement against an analytic sphere the hand penetrates."""
+import numpy as np
+import torch
+
+from ihoi_core.hand_mesh import hand_mesh
+from ihoi_core.hand_model import forward_kinematics_np
+from ihoi_core.refine import RefineConfig, refine_hand
+from ihoi_core.types import CameraIntrinsics
+
+INTR = CameraIntrinsics.default_for(640, 480)
+
+
+def _scene():
+    art = np.zeros((15, 3))
+    art[[0, 3, 9, 6], 1] = 0.9  # fingers curled at the knuckles, into the ball below the palm
+    art[[1, 4, 10, 7], 1] = 0.9
+    c_T_w = np.eye(4)
+    c_T_w[:3, 3] = [0.0, 0.0, 0.5]
+    _, w_kp = forward_kinematics_np(art)
+    c_kp = w_kp + c_T_w[:3, 3]
+    uv = np.stack([INTR.fx * c_kp[:, 0] / c_kp[:, 2] + INTR.cx,
+                   INTR.fy * c_kp[:, 1] / c_kp[:, 2] + INTR.cy], 1)
+    c_centre = torch.tensor([0.075, 0.0, 0.5 - 0.06])  # a 4 cm ball just under the palm
+
+    def sdf_fn(c_points):
+        return (c_points - c_centre).norm(dim=-1) - 0.04
+
+    return art, c_T_w, uv, sdf_fn
+
+
+def _penetration_mm(art, c_T_w, sdf_fn):
+    w_v = hand_mesh().pose_np(art)
+    d = sdf_fn(torch.tensor(w_v + c_T_w[:3, 3])).numpy()
+    return float(np.clip(-d, 0, None).max() * 1000), float((d < 0).mean())
+
+
+def test_refinement_reduces_penetration_and_keeps_keypoints():
+    art, c_T_w, uv, sdf_fn = _scene()
+    depth0, frac0 = _penetration_mm(art, c_T_w, sdf_fn)
+    assert depth0 > 5.0  # the fixture really penetrates
+    out = refine_hand(hand_mesh(), art, 1.0, c_T_w, False, uv, INTR, sdf_fn,
+                      RefineConfig(iterations=40))
+    depth1, frac1 = _penetration_mm(out.articulation, c_T_w, sdf_fn)
+    assert depth1 < 0.6 * depth0 and frac1 < 0.6 * frac0
+    assert out.loss_end['penetration'] < 0.5 * out.loss_start['penetration']
+    _, w_kp = forward_kinematics_np(out.articulation)
+    c_kp = w_kp + c_T_w[:3, 3]
+    proj = np.stack([INTR.fx * c_kp[:, 0] / c_kp[:, 2] + INTR.cx,
+                     INTR.fy * c_kp[:, 1] / c_kp[:, 2] + INTR.cy], 1)
+    assert np.linalg.norm(proj - uv, axis=1).mean() < 8.0  # pixels: still on the detected hand
