@@ -1,0 +1,17 @@
+# Parameters of ihoi_node with their defaults (see ihoi_ros/node.py, NodeSettings).
+# Use: ihoi_node --ros-args --params-file config/ihoi.yaml
+ihoi_node:
+  ros__parameters:
+    image_topic: image  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
+    camera_info_topic: camera_info  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy below
+    hand: largest  # which hand gets the object: largest, right or left
+    fx: 0.0  # fallback intrinsics in pixels until a CameraInfo arrives; 0 = default:
+    fy: 0.0  # focal length = the longer image side, principal point = the image centre
+    cx: 0.0
+    cy: 0.0
+    checkpoint: ''  # object model weights; '' = the shipped weights (if any), none = hands only
+    mesh_resolution: 64  # marching-cubes grid of the object mesh, cells per side (16-256)
+    publish_debug_image: true  # publish ~/debug_image (the overlay; drawn only when watched)
+    reliable_qos: false  # reliable input subscriptions (bag replay) instead of sensor-data QoS
+    max_image_pixels: 16777216  # images with more pixels (here 4096 x 4096) are skipped
+    diagnostics_period_s: 5.0  # seconds between summaries on /diagnostics and in the log

@@ -1,0 +1,127 @@
+"""The node's plumbing that needs no ROS: latest-frame queue, throttled warnings, latency stats."""
+from __future__ import annotations
+
+import re
+import threading
+import time
+from collections import defaultdict
+
+import numpy as np
+
+
+class LatestFrameQueue:
+    """A size-1 queue where a new item replaces (drops) the waiting one: latest frame wins."""
+
+    def __init__(self):
+        self._condition = threading.Condition()
+        self._item = None
+        self._has_item = False
+        self._closed = False
+        self.dropped = 0  # items replaced before a consumer took them
+
+    def put(self, item) -> bool:
+        """Queue `item`; True when it replaced (dropped) one that was still waiting."""
+        with self._condition:
+            replaced = self._has_item
+            self.dropped += int(replaced)
+            self._item, self._has_item = item, True
+            self._condition.notify()
+            return replaced
+
+    def get(self, timeout: float):
+        """The waiting item, or None after `timeout` seconds or once closed."""
+        with self._condition:
+            self._condition.wait_for(lambda: self._has_item or self._closed, timeout)
+            if self._closed or not self._has_item:
+                return None
+            item, self._item, self._has_item = self._item, None, False
+            return item
+
+    def close(self) -> None:
+        """Wake the consumer for good; later `get`s return None at once."""
+        with self._condition:
+            self._closed = True
+            self._item, self._has_item = None, False
+            self._condition.notify_all()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+
+class ThrottledWarnings:
+    """Lets a warning through at most once per `period_s` per kind of problem.
+
+    The kind is the message with its numbers blanked, so 'truncated image data: 10 bytes' and
+    '...: 12 bytes' count as one problem while a different problem still gets its own warning.
+    """
+
+    def __init__(self, period_s: float = 5.0, clock=time.monotonic):
+        self._period_s = period_s
+        self._clock = clock
+        self._last_s: dict[str, float] = {}
+        self._suppressed: dict[str, int] = defaultdict(int)
+
+    def filter(self, message: str) -> str | None:
+        """The text to log now (with how many were held back), or None to stay quiet."""
+        kind = re.sub(r'[-+]?\d[\d.e+-]*', '#', message)
+        now = self._clock()
+        if now - self._last_s.get(kind, -np.inf) < self._period_s:
+            self._suppressed[kind] += 1
+            return None
+        if len(self._last_s) > 256:  # bounded memory under an endless variety of problems
+            self._last_s.clear()
+            self._suppressed.clear()
+        self._last_s[kind] = now
+        held_back = self._suppressed.pop(kind, 0)
+        return message + (f' ({held_back} similar since the last warning)' if held_back else '')
+
+
+class StageStats:
+    """Per-stage latency samples and event counters of one reporting window; thread-safe."""
+
+    def __init__(self, max_samples: int = 10000):
+        self._lock = threading.Lock()
+        self._max_samples = max_samples
+        self._samples_ms: dict[str, list[float]] = defaultdict(list)
+        self.totals: dict[str, int] = defaultdict(int)  # counters since start
+        self._window_counts: dict[str, int] = defaultdict(int)
+
+    def add_timings(self, timings_ms: dict[str, float]) -> None:
+        with self._lock:
+            for stage, value in timings_ms.items():
+                samples = self._samples_ms[stage]
+                if len(samples) < self._max_samples:
+                    samples.append(float(value))
+
+    def count(self, event: str, n: int = 1) -> None:
+        with self._lock:
+            self.totals[event] += n
+            self._window_counts[event] += n
+
+    def take_window(self) -> tuple[dict[str, tuple[float, float, int]], dict[str, int]]:
+        """({stage: (median_ms, p90_ms, samples)}, {event: count}) since the last call; resets."""
+        with self._lock:
+            samples, self._samples_ms = self._samples_ms, defaultdict(list)
+            counts, self._window_counts = dict(self._window_counts), defaultdict(int)
+        latency = {stage: (float(np.median(v)), float(np.percentile(v, 90)), len(v))
+                   for stage, v in samples.items() if v}
+        return latency, counts
+
+
+def window_summary(latency_ms: dict[str, tuple[float, float, int]], counts: dict[str, int],
+                   period_s: float) -> tuple[str, dict[str, str]]:
+    """One log line and the diagnostics key/values for a window from `StageStats.take_window`."""
+    count = {event: counts.get(event, 0)
+             for event in ('received', 'processed', 'dropped', 'bad', 'errors', 'with_hand')}
+    line = (f"{count['received']} received, {count['processed']} processed "
+            f"({count['processed'] / period_s:.1f} Hz), {count['dropped']} dropped, "
+            f"{count['bad']} bad, {count['errors']} failed, {count['with_hand']} with a hand")
+    values = {f'{event}_in_window': str(n) for event, n in count.items()}
+    values['window_s'] = f'{period_s:g}'
+    for stage, (median, p90, _) in latency_ms.items():
+        values[f'{stage}_ms_median'], values[f'{stage}_ms_p90'] = f'{median:.1f}', f'{p90:.1f}'
+    if latency_ms:
+        line += '; latency ms median/p90: ' + ', '.join(
+            f'{stage} {median:.0f}/{p90:.0f}' for stage, (median, p90, _) in latency_ms.items())
+    return line, values

@@ -1,0 +1,437 @@
+"""The perception node over real rclpy: outputs, headers, bad frames, parameters, shutdown.
+
+Each test gets its own rclpy Context on a ROS_DOMAIN_ID derived from the pid, so parallel test
+runs do not hear each other. Timeouts are generous: the machine has 2 shared cores.
+"""
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from visualization_msgs.msg import Marker
+
+from ihoi_core.hand_model import ARTICULATION_NAMES
+from ihoi_core.types import CameraIntrinsics, HandResult, PipelineResult
+from ihoi_ros.node import IhoiNode, NodeSettings, StartupError
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE_IMAGE = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
+DOMAIN_ID = 100 + os.getpid() % 100
+TIMEOUT_S = 20.0
+OUTPUTS = {'joint_states': (JointState, 'hand_joint_states'),
+           'keypoints': (PoseArray, 'hand_keypoints'),
+           'wrist': (PoseStamped, 'wrist_pose'),
+           'hand_mesh': (Marker, 'hand_mesh'),
+           'object_mesh': (Marker, 'object_mesh'),
+           'debug_image': (Image, 'debug_image')}
+
+
+@dataclass(frozen=True)
+class FakeConfig:
+    hand: str = 'largest'
+
+
+class FakePipeline:
+    """Deterministic stand-in for ihoi_core's Pipeline.
+
+    A hand is 'found' unless the image is all black; its articulation carries the RGB of pixel
+    (0, 0) / 255 so the test can see the conversion; a pixel (0, 0) of (1, 2, 3) raises, one of
+    (4, 5, 6) returns a result that cannot be turned into messages.
+    """
+
+    def __init__(self):
+        self.config = FakeConfig()
+        self.intrinsics_seen = []
+
+    def __call__(self, image_rgb, intrinsics):
+        height, width = image_rgb.shape[:2]
+        self.intrinsics_seen.append(intrinsics)
+        intrinsics = intrinsics or CameraIntrinsics.default_for(width, height)
+        if tuple(image_rgb[0, 0]) == (1, 2, 3):
+            raise RuntimeError('fake failure')
+        result = PipelineResult(intrinsics, timings_ms={'detect': 1.0, 'fit': 2.0})
+        if tuple(image_rgb[0, 0]) == (4, 5, 6):  # a result that breaks message building
+            result.hand = object()
+            return result
+        if image_rgb.any():
+            articulation = np.zeros((15, 3))
+            articulation[0] = image_rgb[0, 0] / 255.0
+            c_T_w = np.eye(4)
+            c_T_w[:3, 3] = (0.0, 0.0, 0.5)
+            c_vertices = np.array([[0, 0, 0.5], [0.05, 0, 0.5], [0, 0.05, 0.5], [0, 0, 0.55]],
+                                  np.float32)
+            faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], np.int32)
+            keypoints = np.linspace([0, 0, 0.5], [0.1, 0.1, 0.6], 21)
+            hand = HandResult('right', 0.9, articulation, 1.0, c_T_w,
+                              np.linspace([10, 10], [40, 40], 21), keypoints, 1.5, c_vertices,
+                              faces)
+            result.hands, result.hand = [hand], hand
+        return result
+
+
+class Probe:
+    """A test node: publishes images and camera info, records everything the node publishes."""
+
+    def __init__(self, context, node_name='ihoi_node'):
+        self.node = rclpy.create_node('probe', context=context)
+        self.received = {key: [] for key in OUTPUTS}
+        self.received['diagnostics'] = []
+        qos = QoSProfile(depth=10)
+        self.subscriptions = []
+        for key, (msg_type, topic) in OUTPUTS.items():
+            self.subscriptions.append(self.node.create_subscription(
+                msg_type, f'/{node_name}/{topic}', self.received[key].append, qos))
+        self.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                      self.received['diagnostics'].append, 10)
+        self.image_pub = self.node.create_publisher(Image, 'image', qos)
+        self.info_pub = self.node.create_publisher(CameraInfo, 'camera_info', qos)
+
+    def matched(self) -> bool:
+        return (self.image_pub.get_subscription_count() > 0
+                and self.info_pub.get_subscription_count() > 0
+                and all(s.get_publisher_count() > 0 for s in self.subscriptions))
+
+
+@pytest.fixture
+def context(monkeypatch):
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def spin_until(executor, condition, timeout_s=TIMEOUT_S) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        executor.spin_once(timeout_sec=0.05)
+    return condition()
+
+
+def image_message(rgb: np.ndarray, sec: int, encoding='bgr8', padding=4,
+                  frame_id='test_camera') -> Image:
+    pixels = rgb[:, :, ::-1] if encoding == 'bgr8' else rgb
+    height, width = rgb.shape[:2]
+    rows = np.concatenate([pixels.reshape(height, -1), np.zeros((height, padding), np.uint8)], 1)
+    msg = Image(height=height, width=width, encoding=encoding, step=rows.shape[1],
+                data=rows.tobytes())
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, 123456789
+    msg.header.frame_id = frame_id
+    return msg
+
+
+def malformed_messages(height=48, width=64):
+    """One message per kind of bad frame; 'huge' has one pixel row more than height x width."""
+    def message(**changes):
+        msg = image_message(np.full((height, width, 3), 200, np.uint8), sec=0)
+        for field, value in changes.items():
+            setattr(msg, field, value)
+        return msg
+
+    good_data = bytes(message().data)
+    return {'unsupported encoding': message(encoding='mono16', is_bigendian=1),
+            'short step': message(step=width * 3 - 1),
+            'truncated data': message(data=good_data[:-7]),
+            'zero size': message(width=0, height=0, step=0, data=b''),
+            'huge': image_message(np.full((height + 1, width, 3), 200, np.uint8), sec=0)}
+
+
+def make_node(context, pipeline, **parameters):
+    parameters = {'max_image_pixels': 48 * 64, 'diagnostics_period_s': 1.0, **parameters}
+    overrides = [Parameter(name, value=value) for name, value in parameters.items()]
+    return IhoiNode(pipeline=pipeline, context=context, parameter_overrides=overrides)
+
+
+def test_node_answers_with_input_header_and_survives_every_bad_frame(context, capfd):
+    pipeline = FakePipeline()
+    node = make_node(context, pipeline)
+    probe = Probe(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert spin_until(executor, probe.matched), 'probe and node never matched'
+        rng = np.random.default_rng(3)
+        rgb = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+        probe.image_pub.publish(image_message(rgb, sec=1001))
+        assert spin_until(executor, lambda: all(probe.received[k] for k in OUTPUTS))
+        joint_state = probe.received['joint_states'][-1]
+        for key in OUTPUTS:
+            header = probe.received[key][-1].header
+            assert (header.stamp.sec, header.stamp.nanosec) == (1001, 123456789), key
+            assert header.frame_id == 'test_camera', key
+        assert list(joint_state.name) == list(ARTICULATION_NAMES)
+        np.testing.assert_allclose(joint_state.position[:3], rgb[0, 0] / 255.0)  # bgr8 -> RGB
+        assert len(probe.received['keypoints'][-1].poses) == 21
+        hand_marker = probe.received['hand_mesh'][-1]
+        assert hand_marker.type == Marker.TRIANGLE_LIST and hand_marker.action == Marker.ADD
+        assert len(hand_marker.points) == 12
+        assert hand_marker.points[1].x == pytest.approx(0.0)  # face 0 = vertices 0, 2, 1
+        assert hand_marker.points[1].y == pytest.approx(0.05)
+        assert probe.received['object_mesh'][-1].action == Marker.DELETE  # no object model
+        assert probe.received['wrist'][-1].pose.position.z == pytest.approx(0.5)
+        debug = probe.received['debug_image'][-1]
+        assert (debug.encoding, debug.width, debug.height) == ('rgb8', 64, 48)
+
+        for sec, (name, bad) in enumerate(malformed_messages().items(), start=2001):
+            bad_before = node.stats.totals['bad']
+            probe.image_pub.publish(bad)
+            assert spin_until(executor, lambda: node.stats.totals['bad'] == bad_before + 1), name
+            answers = len(probe.received['joint_states'])
+            probe.image_pub.publish(image_message(rgb, sec=sec))
+            assert spin_until(executor, lambda: len(probe.received['joint_states']) > answers), \
+                f'no answer to a good frame after the {name} frame'
+            assert probe.received['joint_states'][-1].header.stamp.sec == sec
+        assert node.stats.totals['bad'] == 5
+        log = capfd.readouterr().err
+        for problem in ("unsupported image encoding 'mono16'", 'image step 191 is smaller',
+                        'truncated image data', 'zero-size image', 'image too large'):
+            assert f'frame skipped: {problem}' in log, problem
+
+        probe.image_pub.publish(image_message(np.full((48, 64, 3), (1, 2, 3), np.uint8), 3000))
+        assert spin_until(executor, lambda: node.stats.totals['errors'] == 1)
+        probe.image_pub.publish(image_message(np.full((48, 64, 3), (4, 5, 6), np.uint8), 3000))
+        assert spin_until(executor, lambda: node.stats.totals['errors'] == 2)
+        deletes = len(probe.received['hand_mesh'])
+        probe.image_pub.publish(image_message(np.zeros((48, 64, 3), np.uint8), sec=3001))
+        assert spin_until(executor, lambda: len(probe.received['hand_mesh']) > deletes)
+        assert probe.received['hand_mesh'][-1].action == Marker.DELETE  # no hand: no stale mesh
+        assert probe.received['hand_mesh'][-1].header.stamp.sec == 3001
+        assert probe.received['joint_states'][-1].header.stamp.sec != 3001  # nothing faked
+
+        info = CameraInfo(width=64, height=48, k=[500.0, 0, 30, 0, float('nan'), 20, 0, 0, 1])
+        probe.info_pub.publish(info)
+        spin_until(executor, lambda: node._camera_info is not None)
+        bad_before = node.stats.totals['bad']
+        probe.image_pub.publish(image_message(rgb, sec=3002))
+        assert spin_until(executor, lambda: node.stats.totals['bad'] == bad_before + 1)
+        info.k = [500.0, 0, 30, 0, 510.0, 20, 0, 0, 1]
+        probe.info_pub.publish(info)
+        assert spin_until(executor, lambda: node._camera_info.k[4] == 510.0)
+        probe.image_pub.publish(image_message(rgb, sec=3003))
+        assert spin_until(executor,
+                          lambda: probe.received['joint_states'][-1].header.stamp.sec == 3003)
+        assert pipeline.intrinsics_seen[-1].fy == 510.0
+        assert spin_until(executor, lambda: probe.received['diagnostics'])
+        values = {kv.key: kv.value for kv in probe.received['diagnostics'][-1].status[0].values}
+        assert 'end_to_end_ms_median' in values or 'received_in_window' in values
+        for msg in (m for key in OUTPUTS if key != 'debug_image' for m in probe.received[key]):
+            assert_finite(msg)
+    finally:
+        executor.shutdown()
+        start = time.monotonic()
+        node.destroy_node()
+        assert time.monotonic() - start < 2.0
+        assert not node.worker_alive
+        probe.node.destroy_node()
+
+
+def test_latest_frame_wins_and_drops_are_counted(context):
+    release = threading.Event()
+
+    class SlowPipeline(FakePipeline):
+        def __call__(self, image_rgb, intrinsics):
+            release.wait(TIMEOUT_S)
+            return super().__call__(image_rgb, intrinsics)
+
+    node = make_node(context, SlowPipeline())
+    probe = Probe(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert spin_until(executor, probe.matched)
+        rgb = np.full((48, 64, 3), 50, np.uint8)
+        for sec in range(1, 6):  # the first blocks in the pipeline, 2..4 are dropped, 5 waits
+            probe.image_pub.publish(image_message(rgb, sec=sec))
+            assert spin_until(executor, lambda: node.stats.totals['received'] == sec)
+        release.set()
+        assert spin_until(executor, lambda: len(probe.received['joint_states']) == 2)
+        assert [m.header.stamp.sec for m in probe.received['joint_states']] == [1, 5]
+        assert node.stats.totals['dropped'] == 3
+    finally:
+        release.set()
+        executor.shutdown()
+        node.destroy_node()
+        probe.node.destroy_node()
+
+
+def test_parameters_are_validated_on_set(context):
+    pipeline = FakePipeline()
+    node = make_node(context, pipeline)
+    try:
+        def set_one(name, value):
+            return node.set_parameters([Parameter(name, value=value)])[0]
+
+        assert not set_one('hand', 'middle').successful
+        assert 'largest, right, left' in set_one('hand', 'middle').reason
+        assert set_one('hand', 'left').successful and pipeline.config.hand == 'left'
+        assert not set_one('fx', -1.0).successful
+        assert not set_one('fx', float('nan')).successful
+        assert set_one('fx', 600.0).successful and node.settings.fx == 600.0
+        assert not set_one('checkpoint', '').successful  # read-only
+        assert not set_one('image_topic', 'other').successful  # read-only
+        assert not set_one('mesh_resolution', 8).successful
+        assert set_one('publish_debug_image', False).successful
+        assert node.settings.publish_debug_image is False
+    finally:
+        node.destroy_node()
+
+
+def test_bad_start_up_parameters_raise_startup_error(context):
+    with pytest.raises(StartupError, match='object model checkpoint not found: /nonexistent'):
+        make_node(context, FakePipeline(), checkpoint='/nonexistent/weights.pt')
+    with pytest.raises(StartupError, match='invalid topic name'):
+        make_node(context, FakePipeline(), image_topic='bad topic')
+    with pytest.raises(StartupError, match='hand'):
+        make_node(context, FakePipeline(), hand='both')
+
+
+def test_config_yaml_lists_every_parameter_with_its_default(context):
+    import yaml
+    params_file = REPO / 'config' / 'ihoi.yaml'
+    listed = yaml.safe_load(params_file.read_text())['ihoi_node']['ros__parameters']
+    defaults = NodeSettings()
+    assert listed == {name: getattr(defaults, name) for name in listed}
+    assert set(listed) == set(vars(defaults))
+    node = IhoiNode(pipeline=FakePipeline(), context=context,
+                    cli_args=['--ros-args', '--params-file', str(params_file)])
+    try:
+        assert node.settings == defaults
+    finally:
+        node.destroy_node()
+
+
+def test_mesh_resolution_default_matches_the_pipeline_config():
+    from dataclasses import fields
+    from ihoi_core.pipeline import PipelineConfig
+    names = {item.name: item.default for item in fields(PipelineConfig)}
+    if 'mesh_resolution' not in names:
+        pytest.skip('PipelineConfig has no mesh_resolution yet')
+    assert names['mesh_resolution'] == NodeSettings().mesh_resolution
+
+
+@pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason='ihoi_core/assets/sample_hand.png missing')
+def test_node_with_the_real_pipeline_on_the_sample_image(context):
+    from ihoi_core.image_io import read_image_rgb
+    from ihoi_core.pipeline import Pipeline
+    rgb = read_image_rgb(str(SAMPLE_IMAGE))
+    height, width = rgb.shape[:2]
+    pipeline = Pipeline()
+    node = make_node(context, pipeline, max_image_pixels=height * width)
+    probe = Probe(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert spin_until(executor, probe.matched)
+        probe.image_pub.publish(image_message(rgb, sec=42, encoding='rgb8', padding=0))
+        assert spin_until(executor, lambda: all(probe.received[k] for k in OUTPUTS), 60.0)
+        for key in OUTPUTS:
+            header = probe.received[key][-1].header
+            assert (header.stamp.sec, header.frame_id) == (42, 'test_camera'), key
+        joint_state = probe.received['joint_states'][-1]
+        assert list(joint_state.name) == list(ARTICULATION_NAMES)
+        assert np.all(np.isfinite(joint_state.position)) and np.any(joint_state.position)
+        keypoints = probe.received['keypoints'][-1].poses
+        assert len(keypoints) == 21 and all(0.05 < p.position.z < 5.0 for p in keypoints)
+        hand_marker = probe.received['hand_mesh'][-1]
+        assert hand_marker.action == Marker.ADD and len(hand_marker.points) > 1000
+        for count, (name, bad) in enumerate(malformed_messages(height, width).items(), 1):
+            probe.image_pub.publish(bad)
+            assert spin_until(executor, lambda: node.stats.totals['bad'] == count, 60.0), name
+        answers = len(probe.received['joint_states'])
+        probe.image_pub.publish(image_message(rgb, sec=43, encoding='rgb8', padding=0))
+        assert spin_until(executor, lambda: len(probe.received['joint_states']) > answers, 60.0)
+        assert probe.received['joint_states'][-1].header.stamp.sec == 43
+    finally:
+        executor.shutdown()
+        start = time.monotonic()
+        node.destroy_node()
+        assert time.monotonic() - start < 2.0 and not node.worker_alive
+        pipeline.close()
+        probe.node.destroy_node()
+
+
+def _run_node(*ros_args, timeout_s=90.0, interrupt_after=None):
+    """Run `python -m ihoi_ros.node` -> (return code, output, seconds from SIGINT to exit).
+
+    With `interrupt_after`, SIGINT is sent once a line containing it is printed. A watchdog kills
+    the process after `timeout_s` so a hung node fails the test instead of hanging it.
+    """
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONPATH=str(REPO) + os.pathsep + os.environ.get('PYTHONPATH', ''))
+    command = [sys.executable, '-m', 'ihoi_ros.node', '--ros-args', *ros_args]
+    process = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    watchdog = threading.Timer(timeout_s, process.kill)
+    watchdog.start()
+    try:
+        lines, interrupted_s = [], None
+        for line in process.stdout:
+            lines.append(line)
+            if interrupt_after is not None and interrupted_s is None and interrupt_after in line:
+                interrupted_s = time.monotonic()
+                process.send_signal(signal.SIGINT)
+        process.wait()
+    finally:
+        watchdog.cancel()
+    seconds = None if interrupted_s is None else time.monotonic() - interrupted_s
+    return process.returncode, ''.join(lines), seconds
+
+
+def test_missing_checkpoint_is_one_error_line_and_exit_code_1():
+    returncode, output, _ = _run_node('-p', 'checkpoint:=/nonexistent/ihoi.pt')
+    assert returncode == 1, output
+    assert 'Traceback' not in output
+    errors = [line for line in output.splitlines() if 'ERROR' in line]
+    assert len(errors) == 1 and 'checkpoint not found: /nonexistent/ihoi.pt' in errors[0], output
+
+
+def test_corrupt_checkpoint_is_one_error_line_and_exit_code_1(tmp_path):
+    corrupt = tmp_path / 'corrupt.pt'
+    corrupt.write_bytes(b'not a checkpoint' * 10)
+    returncode, output, _ = _run_node('-p', f'checkpoint:={corrupt}')
+    assert returncode == 1, output
+    assert 'Traceback' not in output
+    errors = [line for line in output.splitlines() if 'ERROR' in line]
+    assert len(errors) == 1 and 'checkpoint' in errors[0], output
+
+
+def test_sigint_shuts_the_real_node_down_cleanly():
+    returncode, output, seconds = _run_node('-p', 'checkpoint:=none',
+                                            interrupt_after='listening on')
+    assert returncode == 0, output
+    assert 'Traceback' not in output
+    assert seconds is not None and seconds < 5.0  # 2 s for the worker, then teardown
+
+
+def assert_finite(msg):
+    """No NaN or inf anywhere in a message's float fields."""
+    for name in msg.get_fields_and_field_types():
+        value = getattr(msg, name)
+        if hasattr(value, 'get_fields_and_field_types'):
+            assert_finite(value)
+        elif isinstance(value, float):
+            assert np.isfinite(value), name
+        elif isinstance(value, (list, tuple)) or hasattr(value, 'typecode'):
+            for item in value:
+                if hasattr(item, 'get_fields_and_field_types'):
+                    assert_finite(item)
+                elif isinstance(item, float):
+                    assert np.isfinite(item), name

@@ -1,0 +1,65 @@
+"""The node's ROS-free plumbing: latest-frame queue, throttled warnings, latency windows."""
+import threading
+import time
+
+import numpy as np
+
+from ihoi_ros.worker import LatestFrameQueue, StageStats, ThrottledWarnings, window_summary
+
+
+def test_latest_frame_wins_and_counts_drops():
+    queue = LatestFrameQueue()
+    assert queue.put(1) is False
+    assert queue.put(2) is True and queue.put(3) is True
+    assert queue.get(timeout=0.01) == 3 and queue.dropped == 2
+    assert queue.get(timeout=0.01) is None  # empty: times out
+
+
+def test_close_wakes_a_waiting_consumer_at_once():
+    queue = LatestFrameQueue()
+    got = []
+    consumer = threading.Thread(target=lambda: got.append(queue.get(timeout=30.0)))
+    consumer.start()
+    time.sleep(0.05)
+    start = time.monotonic()
+    queue.close()
+    consumer.join(timeout=5.0)
+    assert not consumer.is_alive() and time.monotonic() - start < 1.0
+    assert got == [None] and queue.closed
+    queue.put(4)
+    assert queue.get(timeout=0.01) is None  # closed stays closed
+
+
+def test_throttled_warnings_per_kind_of_problem():
+    now = [100.0]
+    warnings = ThrottledWarnings(period_s=5.0, clock=lambda: now[0])
+    assert warnings.filter('truncated image data: 10 bytes') == 'truncated image data: 10 bytes'
+    assert warnings.filter('truncated image data: 12 bytes') is None  # same kind, numbers aside
+    assert warnings.filter("unsupported image encoding 'yuv422'") is not None  # another kind
+    now[0] += 5.1
+    assert warnings.filter('truncated image data: 14 bytes') == \
+        'truncated image data: 14 bytes (1 similar since the last warning)'
+    assert warnings.filter('truncated image data: 16 bytes') is None
+
+
+def test_stage_stats_window_percentiles_and_reset():
+    stats = StageStats()
+    rng = np.random.default_rng(5)
+    values = rng.uniform(10, 20, 101)
+    for value in values:
+        stats.add_timings({'detect': value})
+    stats.count('processed', 101)
+    latency, counts = stats.take_window()
+    median, p90, n = latency['detect']
+    assert n == 101 and median == np.median(values) and p90 == np.percentile(values, 90)
+    assert counts == {'processed': 101}
+    assert stats.take_window() == ({}, {})  # reset
+    assert stats.totals['processed'] == 101  # totals kept
+
+
+def test_window_summary_names_every_count():
+    line, values = window_summary({'detect': (12.0, 15.0, 3)}, {'received': 30, 'dropped': 27,
+                                                                'processed': 3}, 5.0)
+    assert line.startswith('30 received, 3 processed (0.6 Hz), 27 dropped, 0 bad, 0 failed')
+    assert 'detect 12/15' in line
+    assert values['detect_ms_p90'] == '15.0' and values['bad_in_window'] == '0'
