@@ -29,7 +29,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ihoi = ihoi_core.cli:main',
+            'ihoi = ihoi_ros.cli:main',  # the core subcommands plus bag and play
             'ihoi_node = ihoi_ros.node:main',
         ],
     },

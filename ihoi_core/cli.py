@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 # Modules that add their own subcommands with `register(subparsers)`.
-_SUBCOMMAND_MODULES = ('ihoi_core.data.cli', 'ihoi_core.sdf.cli', 'ihoi_core.bag_cli')
+_SUBCOMMAND_MODULES = ('ihoi_core.data.cli', 'ihoi_core.sdf.cli')
 
 
 def _add_camera_args(parser: argparse.ArgumentParser) -> None:

@@ -1,0 +1,463 @@
+"""`ihoi bag`: every frame of a recorded rosbag2 through the pipeline, into a new rosbag2.
+
+Offline means complete: no frame is dropped (unlike the live node's latest-frame queue). The
+output bag holds every input message unchanged plus what the live node would publish for each
+image, on the same topics (`/<node_name>/hand_joint_states`, ...), built by the same functions
+(image_conversion.py, result_messages.py), with headers copied from the image and the image's bag
+time as the receive time. Messages are deserialized with rclpy.serialization (as the node
+receives them) and written as CDR bytes with rosbags.
+
+Failure handling. A message that cannot be read (truncated or damaged bag, bytes that do not
+deserialize) stops the run with an error naming it; everything before it is already written and
+the output bag is closed properly, so it opens and holds those frames (its metadata says
+`ihoi.status: partial`). A frame that deserializes but cannot be used (unsupported encoding, an
+undecodable jpeg) also stops the run, unless `skip_bad_frames`, which writes DELETE markers for it
+and counts it. Re-running never resumes or appends: an existing output is refused unless
+`overwrite`, which deletes it first (and only what looks like this tool's output).
+"""
+from __future__ import annotations
+
+import json
+import posixpath
+import shutil
+import statistics
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from ihoi_core.types import InputError
+from ihoi_ros.bag_io import STORAGES, BagError, BagMessage, BagReader, BagWriter, storage_of
+
+IMAGE_TYPE = 'sensor_msgs/msg/Image'
+COMPRESSED_TYPE = 'sensor_msgs/msg/CompressedImage'
+CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
+# (ResultMessages field, topic under the node's name, type): what IhoiNode publishes per frame.
+OUTPUT_TOPICS = (
+    ('joint_state', 'hand_joint_states', 'sensor_msgs/msg/JointState'),
+    ('keypoints', 'hand_keypoints', 'geometry_msgs/msg/PoseArray'),
+    ('wrist_pose', 'wrist_pose', 'geometry_msgs/msg/PoseStamped'),
+    ('hand_marker', 'hand_mesh', 'visualization_msgs/msg/Marker'),
+    ('object_marker', 'object_mesh', 'visualization_msgs/msg/Marker'),
+    ('debug_image', 'debug_image', 'sensor_msgs/msg/Image'),
+)
+MESH_FORMATS = ('ply', 'glb')
+RUN_MARKER = 'run.json'  # written first into an export folder: marks it as this tool's
+_BAG_FILE_SUFFIXES = ('.db3', '.mcap', '.db3-journal', '.db3-wal', '.db3-shm', '.yaml', '.tmp')
+
+
+@dataclass(frozen=True)
+class BagProcessConfig:
+    """What `ihoi bag` reads and writes."""
+
+    input: str  # rosbag2 folder, or a .db3 / .mcap file
+    output: str  # rosbag2 folder to create
+    image_topic: str = ''  # Image or CompressedImage topic; '' = the bag's only image topic
+    camera_info_topic: str | None = None  # None = <image namespace>/camera_info or the only one
+    node_name: str = 'ihoi_node'  # output topics are /<node_name>/..., as the live node's
+    storage: str = ''  # output storage, 'sqlite3' or 'mcap'; '' = the input's
+    export_dir: str = ''  # per-frame files (mesh, result.json, overlay PNG); '' = none
+    mesh_format: str = 'ply'  # exported meshes: 'ply' or 'glb'
+    debug_image: bool = True  # write /<node_name>/debug_image (the overlay), as the node does
+    skip_bad_frames: bool = False  # a frame that cannot be used: skip it (True) or stop (False)
+    overwrite: bool = False  # replace an existing output; False refuses to touch it
+    fx: float = 0.0  # fallback intrinsics (pixels) when no CameraInfo came yet; 0 = default
+    fy: float = 0.0
+    cx: float = 0.0
+    cy: float = 0.0
+
+    def __post_init__(self):
+        if self.storage not in ('', *STORAGES):
+            raise ValueError(f'storage must be one of {STORAGES}, got {self.storage!r}')
+        if self.mesh_format not in MESH_FORMATS:
+            raise ValueError(f'mesh_format must be one of {MESH_FORMATS}, got '
+                             f'{self.mesh_format!r}')
+
+
+@dataclass
+class BagSummary:
+    """What a run did."""
+
+    input: str
+    output: str
+    export_dir: str
+    image_topic: str = ''
+    camera_info_topic: str = ''
+    frames: int = 0  # image messages handled (processed or skipped as bad)
+    frames_total: int | None = None  # image messages in the bag's index, when known
+    with_hand: int = 0
+    with_object: int = 0
+    bad_frames: int = 0
+    messages_copied: int = 0  # input messages written unchanged
+    pipeline_ms: list = field(default_factory=list)  # the pipeline's own time per frame
+    frame_ms: list = field(default_factory=list)  # decode + pipeline + messages + writing
+    wall_s: float = 0.0
+    status: str = 'running'  # 'complete', 'partial' (stopped on an error) or 'interrupted'
+    error: str = ''
+    notes: list = field(default_factory=list)
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else 0.0
+
+    def text(self) -> str:
+        median = (lambda v: f'{statistics.median(v):.0f} ms' if v else 'n/a')
+        intrinsics = (f'intrinsics from {self.camera_info_topic}' if self.camera_info_topic
+                      else 'no CameraInfo topic: --fx/--fy/--cx/--cy or default intrinsics')
+        lines = [f'{self.status}: {self.frames} frames from {self.image_topic} ({intrinsics}), '
+                 f'{self.with_hand} with a hand, {self.with_object} with an object'
+                 + (f', {self.bad_frames} bad (skipped)' if self.bad_frames else ''),
+                 f'median latency per frame {median(self.frame_ms)} (pipeline '
+                 f'{median(self.pipeline_ms)}); {self.frames_per_s:.1f} frames/s over '
+                 f'{self.wall_s:.1f} s',
+                 f'output bag: {self.output}' + (f'; files: {self.export_dir}'
+                                                 if self.export_dir else '')]
+        if self.error:
+            lines.append(f'error: {self.error}')
+        return '\n'.join(lines)
+
+    def to_dict(self) -> dict:
+        values = asdict(self)
+        for key in ('pipeline_ms', 'frame_ms'):
+            samples = values.pop(key)
+            values[f'{key}_median'] = round(statistics.median(samples), 2) if samples else None
+        values['frames_per_s'] = round(self.frames_per_s, 3)
+        return values
+
+
+class Progress:
+    """A one-line progress bar (frames/s, ETA) on a terminal; a line every 10 s otherwise."""
+
+    def __init__(self, total: int | None, stream=None, width: int = 24):
+        self.total, self.width = total, width
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, 'isatty', lambda: False)())
+        self.start_s = self._last_s = time.monotonic()
+
+    def update(self, done: int, with_hand: int, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_s < (0.2 if self.tty else 10.0):
+            return
+        self._last_s = now
+        rate = done / max(now - self.start_s, 1e-9)
+        if self.total:
+            filled = int(self.width * min(done / self.total, 1.0))
+            eta_s = max(self.total - done, 0) / rate if rate > 0 else 0.0
+            line = (f'[{"#" * filled}{"." * (self.width - filled)}] {done}/{self.total} '
+                    f'frames  {rate:.1f} frames/s  ETA {int(eta_s) // 60}:{int(eta_s) % 60:02d}')
+        else:
+            line = f'{done} frames  {rate:.1f} frames/s'
+        line += f'  {with_hand} with a hand'
+        self.stream.write(('\r' + line + '\x1b[K') if self.tty else line + '\n')
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write('\n')
+            self.stream.flush()
+
+
+def choose_topics(topics: dict, image_topic: str, camera_info_topic: str | None
+                  ) -> tuple[str, str]:
+    """(image topic, camera_info topic or '') for a bag's topics; ValueError naming the choices."""
+    images = sorted(name for name, t in topics.items() if t.msgtype in (IMAGE_TYPE,
+                                                                         COMPRESSED_TYPE))
+    infos = sorted(name for name, t in topics.items() if t.msgtype == CAMERA_INFO_TYPE)
+    if image_topic:
+        if image_topic not in topics:
+            raise ValueError(f'image topic {image_topic} is not in the bag; image topics: '
+                             f'{", ".join(images) or "none"}')
+        if image_topic not in images:
+            raise ValueError(f'{image_topic} is {topics[image_topic].msgtype}, not an Image or '
+                             'CompressedImage')
+    elif len(images) == 1:
+        image_topic = images[0]
+    else:
+        raise ValueError('pass --image-topic; the bag has ' + (
+            f'these image topics: {", ".join(images)}' if images else 'no Image or '
+            'CompressedImage topic'))
+    if camera_info_topic is not None:
+        if camera_info_topic and camera_info_topic not in infos:
+            raise ValueError(f'camera info topic {camera_info_topic} is not a CameraInfo topic '
+                             f'of the bag; CameraInfo topics: {", ".join(infos) or "none"}')
+        return image_topic, camera_info_topic
+    base = image_topic[:-len('/compressed')] if image_topic.endswith('/compressed') else \
+        image_topic
+    sibling = posixpath.join(posixpath.dirname(base), 'camera_info')  # /cam/image -> /cam/...
+    if sibling in infos:
+        return image_topic, sibling
+    return image_topic, infos[0] if len(infos) == 1 else ''
+
+
+def check_output(path: Path, overwrite: bool, is_bag: bool, protect: Path) -> bool:
+    """Whether `path` must be deleted first; raises when it exists and may not be replaced.
+
+    It may (with `overwrite`) when it is an empty folder or clearly this tool's output: a
+    rosbag2 folder holding only bag files, or an export folder with RUN_MARKER.
+    """
+    if not path.exists():
+        return False
+    if path.is_dir() and not any(path.iterdir()):
+        return True  # an empty folder holds no earlier run
+    resolved, protected = path.resolve(), protect.resolve()
+    if resolved == protected or resolved in protected.parents:
+        raise ValueError(f'output {path} would overwrite the input {protect}')
+    if not overwrite:
+        raise FileExistsError(f'{path} exists; pass --overwrite to replace it (a run never '
+                              'resumes or appends to an earlier one)')
+    if not path.is_dir():
+        raise FileExistsError(f'{path} exists and is not a folder; not deleting it')
+    if is_bag:
+        strangers = [p.name for p in path.iterdir() if not p.is_file()
+                     or not p.name.endswith(_BAG_FILE_SUFFIXES)]
+    else:
+        strangers = [] if (path / RUN_MARKER).is_file() else [f'no {RUN_MARKER}']
+    if strangers:
+        raise FileExistsError(f'{path} does not look like an earlier ihoi bag output '
+                              f'({", ".join(strangers[:3])}); not deleting it')
+    return True
+
+
+class _FrameExporter:
+    """Per-frame files: <dir>/<frame:06d>/{hand,object}.<ply|glb>, result.json, overlay.png."""
+
+    def __init__(self, root: Path, mesh_format: str, run_info: dict):
+        self.root, self.mesh_format = root, mesh_format
+        root.mkdir(parents=True, exist_ok=False)
+        (root / RUN_MARKER).write_text(json.dumps(run_info, indent=1))
+
+    def write(self, frame: int, message: BagMessage, header, result, overlay_rgb) -> None:
+        import cv2
+
+        from ihoi_core.export import result_to_dict, write_mesh
+        folder = self.root / f'{frame:06d}'
+        folder.mkdir()
+        if result is not None and result.hand is not None:
+            write_mesh(folder / f'hand.{self.mesh_format}', result.hand.c_mesh_vertices,
+                       result.hand.mesh_faces)
+        if result is not None and result.object_mesh is not None:
+            write_mesh(folder / f'object.{self.mesh_format}', result.object_mesh.c_vertices,
+                       result.object_mesh.faces)
+        if overlay_rgb is not None:
+            cv2.imwrite(str(folder / 'overlay.png'), overlay_rgb[:, :, ::-1])
+        info = result_to_dict(result) if result is not None else {'hand': None}
+        info.update(frame=frame, topic=message.topic.name, bag_time_ns=message.timestamp_ns,
+                    stamp={'sec': int(header.stamp.sec), 'nanosec': int(header.stamp.nanosec)},
+                    frame_id=str(header.frame_id))
+        (folder / 'result.json').write_text(json.dumps(info, indent=1))
+
+    def finish(self, summary: BagSummary) -> None:
+        (self.root / 'summary.json').write_text(json.dumps(summary.to_dict(), indent=1))
+
+
+class _FrameProcessor:
+    """One image message -> the node's messages (and the pieces the exporter needs)."""
+
+    def __init__(self, pipeline, config: BagProcessConfig):
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+        self._deserialize = deserialize_message
+        self._classes = {IMAGE_TYPE: Image, COMPRESSED_TYPE: CompressedImage,
+                         CAMERA_INFO_TYPE: CameraInfo}
+        self.pipeline, self.config = pipeline, config
+        self._camera_info = None
+        self.max_pixels = getattr(getattr(pipeline, 'config', None), 'max_image_pixels',
+                                  None)
+
+    def deserialize(self, message: BagMessage):
+        """The rclpy message; BagError naming the message when its bytes do not parse."""
+        try:
+            return self._deserialize(message.data, self._classes[message.topic.msgtype])
+        except Exception as error:  # noqa: BLE001 (rclpy raises RMWError and others)
+            raise BagError(f'message {message.index + 1} ({message.topic.name} at bag time '
+                           f'{message.timestamp_ns} ns) cannot be deserialized as '
+                           f'{message.topic.msgtype}: {error}') from None
+
+    def camera_info(self, message: BagMessage) -> None:
+        self._camera_info = self.deserialize(message)
+
+    def run(self, msg, msgtype: str):
+        """(image_rgb, PipelineResult) for a deserialized image; InputError for a bad frame."""
+        from ihoi_ros.compressed_image import compressed_image_to_rgb
+        from ihoi_ros.image_conversion import (DEFAULT_MAX_IMAGE_PIXELS,
+                                               camera_info_to_intrinsics, fallback_intrinsics,
+                                               image_to_rgb)
+        max_pixels = self.max_pixels or DEFAULT_MAX_IMAGE_PIXELS
+        if msgtype == COMPRESSED_TYPE:
+            image_rgb = compressed_image_to_rgb(msg, max_pixels)
+        else:
+            image_rgb = image_to_rgb(msg, max_pixels)
+        height, width = image_rgb.shape[:2]
+        config = self.config
+        if self._camera_info is not None:  # the latest CameraInfo before this image, as live
+            intrinsics = camera_info_to_intrinsics(self._camera_info)
+        elif any((config.fx, config.fy, config.cx, config.cy)):
+            intrinsics = fallback_intrinsics(width, height, config.fx, config.fy, config.cx,
+                                             config.cy)
+        else:
+            intrinsics = None
+        return image_rgb, self.pipeline(image_rgb, intrinsics)
+
+
+def process_bag(config: BagProcessConfig, pipeline, progress_stream=None) -> BagSummary:
+    """Run `pipeline` on every image of `config.input` and write `config.output`.
+
+    `pipeline`: a callable `(image_rgb, intrinsics | None) -> PipelineResult` (ihoi_core's
+    Pipeline). Raises FileNotFoundError / FileExistsError / ValueError / BagError before anything
+    is written (missing input, existing output, unknown topic, unreadable bag). Errors while
+    running (damaged message, bad frame) end the run: the returned summary has status 'partial'
+    and the error, and the outputs hold everything before it. Ctrl-C gives 'interrupted'.
+    """
+    source = Path(config.input)
+    reader = BagReader(source)
+    try:
+        return _process(config, pipeline, reader, progress_stream)
+    finally:
+        reader.close()
+
+
+def _process(config: BagProcessConfig, pipeline, reader: BagReader,
+             progress_stream) -> BagSummary:
+    topics = reader.topics
+    image_topic, info_topic = choose_topics(topics, config.image_topic, config.camera_info_topic)
+    output = Path(config.output)
+    export_root = Path(config.export_dir) if config.export_dir else None
+    doomed = [path for path, is_bag in ((output, True), (export_root, False))
+              if path is not None and check_output(path, config.overwrite, is_bag,
+                                                   Path(config.input))]
+    for path in doomed:  # only once both outputs passed the checks
+        shutil.rmtree(path)
+    summary = BagSummary(config.input, config.output, config.export_dir, image_topic, info_topic,
+                         frames_total=topics[image_topic].count)
+    summary.notes += [reader.recovery] if reader.recovery else []
+    storage = config.storage or storage_of(Path(config.input)) or 'sqlite3'
+    run = _Run(config, pipeline, summary, BagWriter(output, storage))
+    progress = Progress(summary.frames_total, progress_stream)
+    start_s = time.monotonic()
+    try:
+        run.start(export_root)
+        for message in reader.messages():
+            if message.topic.name == image_topic:
+                run.image(message)
+                progress.update(summary.frames, summary.with_hand)
+            else:
+                if message.topic.name == info_topic:
+                    run.processor.camera_info(message)  # BagError when it does not deserialize
+                run.copy(message)
+        summary.status = 'complete'
+    except BagError as error:
+        summary.status, summary.error = 'partial', str(error)
+    except KeyboardInterrupt:
+        summary.status, summary.error = 'interrupted', 'interrupted (Ctrl-C or SIGTERM)'
+    finally:
+        summary.wall_s = time.monotonic() - start_s
+        if summary.status == 'running':  # an unexpected exception is on its way up
+            summary.status, summary.error = 'partial', 'stopped by an internal error'
+        progress.update(summary.frames, summary.with_hand, force=True)
+        progress.close()
+        run.finish()
+    return summary
+
+
+class _Run:
+    """The output side of one run: the bag writer, the exporter and the summary's counts."""
+
+    def __init__(self, config: BagProcessConfig, pipeline, summary: BagSummary,
+                 writer: BagWriter):
+        self.config, self.summary, self.writer = config, summary, writer
+        self.processor = _FrameProcessor(pipeline, config)
+        self.out_topics = [(name, f'/{config.node_name}/{suffix}', msgtype)
+                           for name, suffix, msgtype in OUTPUT_TOPICS
+                           if name != 'debug_image' or config.debug_image]
+        self.exporter = None
+        self._uncopyable = set()
+
+    def start(self, export_root: Path | None) -> None:
+        for _, topic, msgtype in self.out_topics:
+            self.writer.add_topic(topic, msgtype)
+        if export_root is not None:
+            config = self.config
+            self.exporter = _FrameExporter(export_root, config.mesh_format, {
+                'tool': 'ihoi bag', 'input': config.input, 'output': config.output,
+                'config': asdict(config), 'started': time.strftime('%Y-%m-%dT%H:%M:%S')})
+
+    def image(self, message: BagMessage) -> None:
+        """One frame: the image is written with its results, so the output never holds one
+        without the other."""
+        from ihoi_core.overlay import draw_overlay
+        from ihoi_ros.result_messages import result_messages
+        start_s = time.perf_counter()
+        msg = self.processor.deserialize(message)
+        try:
+            image_rgb, result = self.processor.run(msg, message.topic.msgtype)
+        except InputError as error:
+            self._bad_frame(message, msg.header, error)
+            return
+        config, summary = self.config, self.summary
+        overlay = draw_overlay(image_rgb, result) \
+            if config.debug_image or self.exporter is not None else None
+        messages = result_messages(msg.header, result, overlay if config.debug_image else None)
+        self.copy(message)
+        self._write_results(messages, message.timestamp_ns)
+        if self.exporter is not None:
+            self.exporter.write(summary.frames, message, msg.header, result, overlay)
+        summary.frames += 1
+        summary.with_hand += messages.joint_state is not None
+        summary.with_object += result.object_mesh is not None
+        summary.pipeline_ms.append(float(result.timings_ms.get('total', 0.0)))
+        summary.frame_ms.append((time.perf_counter() - start_s) * 1e3)
+
+    def _bad_frame(self, message: BagMessage, header, error: InputError) -> None:
+        """Stop (BagError), or skip with DELETE markers so each frame still has its Marker."""
+        from ihoi_ros.result_messages import (HAND_MARKER_NS, OBJECT_MARKER_NS,
+                                              delete_marker_bytes)
+        summary = self.summary
+        what = (f'frame {summary.frames + 1} (message {message.index + 1}, '
+                f'{message.topic.name} stamp {header.stamp.sec}.{header.stamp.nanosec:09d}): '
+                f'{error}')
+        if not self.config.skip_bad_frames:
+            raise BagError(f'{what} (pass --skip-bad-frames to skip such frames)')
+        summary.notes.append(f'skipped {what}')
+        self.copy(message)
+        for ns, suffix in ((HAND_MARKER_NS, 'hand_mesh'), (OBJECT_MARKER_NS, 'object_mesh')):
+            self.writer.write(f'/{self.config.node_name}/{suffix}', message.timestamp_ns,
+                              delete_marker_bytes(header, ns))
+        if self.exporter is not None:
+            self.exporter.write(summary.frames, message, header, None, None)
+        summary.bad_frames += 1
+        summary.frames += 1
+
+    def copy(self, message: BagMessage) -> None:
+        """Write an input message unchanged (its topic registered with the recorded
+        definition); a topic that cannot be registered is left out, with a note."""
+        topic = message.topic
+        if topic.name in self._uncopyable:
+            return
+        if not self.writer.has_topic(topic.name):
+            try:
+                self.writer.add_topic(topic.name, topic.msgtype, topic.msgdef, topic.digest,
+                                      topic.qos)
+            except BagError as error:
+                self.summary.notes.append(f'not copied: {error}')
+                self._uncopyable.add(topic.name)
+                return
+        self.writer.write(topic.name, message.timestamp_ns, message.data)
+        self.summary.messages_copied += 1
+
+    def _write_results(self, messages, timestamp_ns: int) -> None:
+        from rclpy.serialization import serialize_message
+        for field_name, topic, _ in self.out_topics:
+            value = getattr(messages, field_name)
+            if value is not None:
+                data = value if isinstance(value, bytes) else serialize_message(value)
+                self.writer.write(topic, timestamp_ns, data)
+
+    def finish(self) -> None:
+        """Close the bag (metadata with the run's status) and write the export's summary."""
+        summary = self.summary
+        self.writer.close({'ihoi.tool': 'ihoi bag', 'ihoi.input': str(self.config.input),
+                           'ihoi.status': summary.status, 'ihoi.error': summary.error,
+                           'ihoi.frames': str(summary.frames),
+                           'ihoi.frames_with_hand': str(summary.with_hand)})
+        if self.exporter is not None:
+            self.exporter.finish(summary)
