@@ -21,6 +21,9 @@ class PipelineConfig:
 
     hand: str = 'largest'  # which hand gets the object: 'largest', 'right' or 'left'
     max_image_pixels: int = 4096 * 4096  # larger images are rejected (InputError)
+    # Below this MediaPipe handedness score, fit both sides and keep the lower reprojection error
+    # (the mirrored fit of the wrong side misses by ~2x; measured on real and rendered hands).
+    handedness_check_below: float = 0.9
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     fit: HandFitConfig = field(default_factory=HandFitConfig)
 
@@ -98,6 +101,13 @@ class Pipeline:
     def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics) -> HandResult:
         fit = fit_hand(det.keypoints_2d, det.world_keypoints, det.handedness, intrinsics,
                        self.config.fit)
+        if det.score < self.config.handedness_check_below:
+            other = 'left' if det.handedness == 'right' else 'right'
+            other_fit = fit_hand(det.keypoints_2d, det.world_keypoints, other, intrinsics,
+                                 self.config.fit)
+            if other_fit.reprojection_error_px < fit.reprojection_error_px:
+                det = HandDetection(det.keypoints_2d, det.world_keypoints, other, 1.0 - det.score)
+                fit = other_fit
         w_vertices = self.mesh.pose_np(fit.articulation, fit.scale)
         faces = self.mesh.faces
         if det.handedness == 'left':

@@ -94,3 +94,16 @@ def test_intrinsics_follow_a_resized_image():
 
 def test_choose_hand_empty():
     assert choose_hand([], 'largest') is None
+
+
+def test_unsure_handedness_is_decided_by_the_fit():
+    wrong = _detection('right', 0.0, 1.0)
+    wrong.handedness, wrong.score = 'left', 0.55  # MediaPipe unsure and wrong
+    pipe = Pipeline(PipelineConfig(), None, _KnownHands([wrong]))
+    hand = pipe(np.zeros((480, 640, 3), np.uint8)).hand
+    assert hand.handedness == 'right' and hand.score == pytest.approx(0.45)
+    sure = _detection('right', 0.0, 1.0)
+    sure.handedness, sure.score = 'left', 0.95  # confident: taken as it is
+    pipe = Pipeline(PipelineConfig(), None, _KnownHands([sure]))
+    hand = pipe(np.zeros((480, 640, 3), np.uint8)).hand
+    assert hand.handedness == 'left'
