@@ -60,8 +60,12 @@ def write_shard(path: Path, samples: list[GraspSample]) -> None:
     for f in fields(GraspSample):
         values = [getattr(s, f.name) for s in samples]
         if f.name in _IMAGE_FIELDS:
-            arrays[f.name] = np.array([np.frombuffer(_png_bytes(v), np.uint8) for v in values],
-                                      dtype=object)
+            # Filled element by element: np.array(list, dtype=object) would make a 2-D array of
+            # ints when all PNGs happen to have the same length (always so for one sample).
+            column = np.empty(len(values), dtype=object)
+            for i, v in enumerate(values):
+                column[i] = np.frombuffer(_png_bytes(v), np.uint8)
+            arrays[f.name] = column
         else:
             arrays[f.name] = np.stack([np.asarray(v) for v in values])
     tmp = path.with_suffix('.tmp.npz')

@@ -1,0 +1,118 @@
+"""The `data` subcommand: generate, preview, bench, demo-image.
+
+`register(subparsers)` is called by the project's `ihoi` CLI; `python -m ihoi_core.data.cli`
+runs the same commands on their own.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from ihoi_core.data.objects import FAMILIES
+
+
+def register(subparsers) -> None:
+    """Add `data` with its subcommands to an argparse subparsers object."""
+    data = subparsers.add_parser('data', help='synthetic hand-object grasp data')
+    sub = data.add_subparsers(dest='data_command', required=True)
+
+    gen = sub.add_parser('generate', help='generate a sharded grasp dataset (resumable)')
+    gen.add_argument('--out', required=True, help='output folder (re-run to resume)')
+    gen.add_argument('--n', type=int, required=True, help='number of samples')
+    gen.add_argument('--seed', type=int, default=0)
+    gen.add_argument('--objects', default=None,
+                     help='folder of .obj/.ply/.stl/.glb meshes to grasp (instead of procedural)')
+    gen.add_argument('--units', default='auto', choices=['auto', 'm', 'cm', 'mm', 'keep'],
+                     help='units of --objects meshes (auto: see ihoi_core/data/mesh_import.py)')
+    gen.add_argument('--procedural-fraction', type=float, default=None,
+                     help='with --objects: share of procedural objects mixed in (default 0)')
+    gen.add_argument('--workers', type=int, default=1)
+    gen.add_argument('--shard-size', type=int, default=32)
+    gen.add_argument('--grasps-per-object', type=int, default=4)
+    gen.add_argument('--heldout-families', default='cone',
+                     help='comma-separated families for the heldout_family split, of '
+                     + ','.join(FAMILIES))
+    gen.add_argument('--image-size', type=int, default=256, help='square image side, pixels')
+    gen.add_argument('--points', type=int, default=4096, help='SDF query points per sample')
+    gen.add_argument('--no-mediapipe', action='store_true',
+                     help='skip MediaPipe (mp_* fields stay empty; faster)')
+    gen.add_argument('--quiet', action='store_true', help='no progress bar')
+    gen.set_defaults(func=_generate)
+
+    prev = sub.add_parser('preview', help='contact sheet of a dataset')
+    prev.add_argument('folder')
+    prev.add_argument('-o', '--output', required=True, help='PNG to write')
+    prev.add_argument('--count', type=int, default=24)
+    prev.add_argument('--seed', type=int, default=0)
+    prev.set_defaults(func=_preview)
+
+    bench = sub.add_parser('bench', help='MediaPipe detection rate on renders, with and without '
+                                         'the object')
+    bench.add_argument('--n', type=int, default=100)
+    bench.add_argument('--seed', type=int, default=0)
+    bench.add_argument('--save-dir', default=None, help='write some image pairs here')
+    bench.set_defaults(func=_bench)
+
+    demo = sub.add_parser('demo-image', help='render the 640x480 demo input and its truth JSON')
+    demo.add_argument('-o', '--output', required=True, help='PNG to write (JSON beside it)')
+    demo.add_argument('--seed', type=int, default=0)
+    demo.set_defaults(func=_demo)
+
+
+def _generate(args) -> int:
+    from ihoi_core.data.generate import GenerateConfig, generate
+    from ihoi_core.data.mesh_import import ImportConfig
+    from ihoi_core.data.plan import PlanConfig
+    from ihoi_core.data.sample import SampleConfig
+    heldout = tuple(f for f in args.heldout_families.split(',') if f)
+    unknown = [f for f in heldout if f not in FAMILIES]
+    if unknown:
+        raise SystemExit(f'unknown families {unknown}; known: {list(FAMILIES)}')
+    procedural = args.procedural_fraction
+    if procedural is None:
+        procedural = 0.0 if args.objects else 1.0
+    plan = PlanConfig(n=args.n, seed=args.seed, shard_size=args.shard_size,
+                      grasps_per_object=args.grasps_per_object, heldout_families=heldout,
+                      procedural_fraction=procedural)
+    sample = SampleConfig(run_mediapipe=not args.no_mediapipe)
+    sample = replace(sample, scene=replace(sample.scene, width=args.image_size,
+                                           height=args.image_size),
+                     sdf=replace(sample.sdf, num_points=args.points))
+    generate(GenerateConfig(out=args.out, plan=plan, sample=sample, objects_dir=args.objects,
+                            imports=ImportConfig(units=args.units), workers=args.workers,
+                            progress=not args.quiet))
+    return 0
+
+
+def _preview(args) -> int:
+    from ihoi_core.data.preview import write_preview
+    print(write_preview(Path(args.folder), Path(args.output), args.count, args.seed))
+    return 0
+
+
+def _bench(args) -> int:
+    from ihoi_core.data.bench import detection_rate
+    result = detection_rate(args.n, args.seed, out_dir=args.save_dir)
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+def _demo(args) -> int:
+    from ihoi_core.data.demo_image import make_demo_image
+    truth = make_demo_image(Path(args.output), args.seed)
+    print(f"wrote {args.output}: {truth['object_family']} {truth['grasp_type']}, MediaPipe "
+          f"keypoint error {truth['mediapipe_keypoint_error_px']} px")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog='ihoi')
+    register(parser.add_subparsers(dest='command', required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
