@@ -1,0 +1,94 @@
+"""`ihoi train ...` and `ihoi eval ...` (register() adds them to the top CLI's subparsers);
+`python -m ihoi_core.sdf.cli` runs them alone."""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from ihoi_core.sdf.config import CONDITIONINGS, ModelConfig, TrainConfig, replace_fields
+
+
+def register(subparsers) -> None:
+    """Add the 'train' and 'eval' commands to an argparse subparsers object."""
+    t = subparsers.add_parser('train', help='train the object SDF model (resumable)',
+                              description='Train the SDF model from scratch on a dataset '
+                              'folder; rerun the same command to resume from '
+                              'OUT/checkpoints/latest.pt.')
+    t.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
+    t.add_argument('-o', '--out', type=Path, required=True, help='run folder')
+    t.add_argument('--conditioning', choices=CONDITIONINGS, default='joints',
+                   help="'joints' (ours), 'none' or 'raw_pose' (the ablations)")
+    t.add_argument('--iterations', type=int, help='total iterations (default from TrainConfig)')
+    t.add_argument('--minutes', type=float, help='wall-clock budget of this run, minutes')
+    t.add_argument('--batch-size', type=int)
+    t.add_argument('--points', type=int, help='query points per image per iteration')
+    t.add_argument('--lr', type=float, help='peak learning rate')
+    t.add_argument('--seed', type=int)
+    t.add_argument('--threads', type=int)
+    t.add_argument('--checkpoint-every', type=int)
+    t.add_argument('--no-resume', action='store_true', help='start over even if a checkpoint '
+                   'exists (it is overwritten)')
+    t.set_defaults(func=_train)
+
+    e = subparsers.add_parser('eval', help='evaluate object reconstruction (F-score, CD, IV)')
+    e.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
+    e.add_argument('--split', action='append', help='split(s) to evaluate (default: test); '
+                   'repeat for e.g. the held-out families split')
+    e.add_argument('-o', '--out', type=Path, required=True, help='report folder')
+    e.add_argument('--weights', type=Path, help='ours (default: the shipped weights)')
+    e.add_argument('--ablation-none', type=Path, help="weights of the 'none' ablation")
+    e.add_argument('--ablation-raw-pose', type=Path, help="weights of the 'raw_pose' ablation")
+    e.add_argument('--max-samples', type=int, default=500, help='per split')
+    e.add_argument('--conditions', nargs='*', help='subset of true noise0.5 noise1 noise1.5 '
+                   'mediapipe (default: all)')
+    e.add_argument('--seed', type=int, default=0)
+    e.add_argument('--threads', type=int, default=2)
+    e.set_defaults(func=_eval)
+
+
+def _train(args) -> int:
+    from ihoi_core.sdf.checkpoint import export_weights
+    from ihoi_core.sdf.train import train
+    cfg = replace_fields(TrainConfig(), iterations=args.iterations, minutes=args.minutes,
+                         batch_size=args.batch_size, points_per_sample=args.points,
+                         learning_rate=args.lr, seed=args.seed, threads=args.threads,
+                         checkpoint_every=args.checkpoint_every)
+    model_cfg = replace(ModelConfig(), conditioning=args.conditioning)
+    latest = train(args.data, args.out, model_cfg, cfg, resume=not args.no_resume)
+    export_weights(latest, args.out / 'weights.pt')
+    print(f'weights: {args.out / "weights.pt"}; curves: {args.out / "loss_curves.png"}')
+    return 0
+
+
+def _eval(args) -> int:
+    import torch
+
+    from ihoi_core.sdf.evaluate import CONDITIONS, evaluate
+    from ihoi_core.sdf.object_model import DEFAULT_WEIGHTS, SDFObjectModel
+    torch.set_num_threads(args.threads)
+    models = {'ours': SDFObjectModel(args.weights or DEFAULT_WEIGHTS)}
+    if args.ablation_none:
+        models['none'] = SDFObjectModel(args.ablation_none)
+    if args.ablation_raw_pose:
+        models['raw_pose'] = SDFObjectModel(args.ablation_raw_pose)
+    conditions = args.conditions or list(CONDITIONS)
+    unknown = set(conditions) - set(CONDITIONS)
+    if unknown:
+        raise SystemExit(f'unknown conditions {sorted(unknown)}; choose from {CONDITIONS}')
+    evaluate(args.data, args.out, models, args.split or ['test'], conditions, args.max_samples,
+             args.seed)
+    print(f'report: {args.out / "report.md"}')
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog='ihoi', description=__doc__.splitlines()[0])
+    register(parser.add_subparsers(dest='command', required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

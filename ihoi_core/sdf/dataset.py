@@ -1,0 +1,198 @@
+"""Training batches from the grasp shards: the conditioning hand (true, jittered or the MediaPipe
+fit), the hand crop with its exact camera, and a random subset of the labelled SDF points moved
+into the conditioning hand's normalized frame.
+
+Samples are held compactly in memory: the PNG bytes of the image and `points_kept_per_sample`
+labelled points in float16 (the stored near-surface/uniform mix is kept by sampling uniformly).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
+from ihoi_core.geometry import axis_angle_to_matrix_np, invert_transform
+from ihoi_core.hand_model import forward_kinematics
+from ihoi_core.sdf.config import AugmentConfig
+from ihoi_core.sdf.crop import box_around, crop_image, crop_intrinsics, project
+from ihoi_core.sdf.losses import Batch
+from ihoi_core.sdf.network import HandCondition
+
+
+@dataclass
+class CompactSample:
+    """What training keeps of one GraspSample."""
+
+    image_png: bytes  # the RGB image, PNG-encoded
+    K: np.ndarray  # (3, 3) float64
+    c_T_w: np.ndarray  # (4, 4) float64 true camera-from-wrist
+    articulation: np.ndarray  # (15, 3) float32 true
+    hand_scale: float
+    mp_detected: bool
+    mp_articulation: np.ndarray  # (15, 3) float32
+    mp_c_T_w: np.ndarray  # (4, 4) float64
+    mp_hand_scale: float
+    n_points: np.ndarray  # (M, 3) float16, normalized frame of the true hand
+    sdf_m: np.ndarray  # (M,) float16 metres
+    object_id: str
+    family: str
+
+
+def split_shards(data_dir: Path, split: str | None) -> list[Path]:
+    """The shards of one split, from manifest.json ('splits' -> name -> 'shards', as written by
+    ihoi_core/data/generate.py); split None: every shard_*.npz in the folder."""
+    if split is None:
+        paths = sorted(data_dir.glob('shard_*.npz'))
+        if not paths:
+            raise FileNotFoundError(f'no shards (shard_*.npz) in {data_dir}')
+        return paths
+    manifest = data_dir / 'manifest.json'
+    if not manifest.exists():
+        raise FileNotFoundError(f'{manifest} is missing (is the generation finished?): cannot '
+                                f'select split {split!r}')
+    splits = json.loads(manifest.read_text()).get('splits', {})
+    if split not in splits:
+        raise KeyError(f'split {split!r} not in {manifest} (has {sorted(splits)})')
+    return [data_dir / name for name in splits[split]['shards']]
+
+
+def load_compact(data_dir: Path, split: str | None, points_kept: int,
+                 rng: np.random.Generator) -> list[CompactSample]:
+    """Read the shards of one split. Reads the shard columns directly (the layout documented in
+    ihoi_core/data/format.py) to keep each image as its PNG bytes instead of decoding it."""
+    out = []
+    for path in split_shards(data_dir, split):
+        with np.load(path, allow_pickle=True) as data:
+            cols = {k: data[k] for k in data.files}
+        for i in range(len(cols['object_id'])):
+            n = len(cols['sdf'][i])
+            keep = rng.choice(n, size=min(points_kept, n), replace=False)
+            out.append(CompactSample(
+                bytes(cols['image'][i]), cols['K'][i].astype(np.float64),
+                cols['c_T_w'][i].astype(np.float64), cols['articulation'][i].astype(np.float32),
+                float(cols['hand_scale'][i]), bool(cols['mp_detected'][i]),
+                cols['mp_articulation'][i].astype(np.float32),
+                cols['mp_c_T_w'][i].astype(np.float64), float(cols['mp_hand_scale'][i]),
+                cols['n_points'][i][keep].astype(np.float16),
+                cols['sdf'][i][keep].astype(np.float16), str(cols['object_id'][i]),
+                str(cols['family'][i])))
+    return out
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    """PNG bytes -> (H, W, 3) uint8 RGB."""
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+
+
+@dataclass
+class Pose:
+    """A hand pose to condition on (numpy)."""
+
+    articulation: np.ndarray  # (15, 3) radians
+    scale: float
+    c_T_w: np.ndarray  # (4, 4)
+
+
+def perturb_pose(pose: Pose, rng: np.random.Generator, articulation_sigma: float,
+                 rotation_sigma: float, translation_sigma: np.ndarray,
+                 scale_sigma: float) -> Pose:
+    """Gaussian noise on every articulation parameter, the wrist rotation (applied in the camera
+    frame), the wrist translation (camera x, y, z, metres) and the scale (relative)."""
+    c_T_w = pose.c_T_w.copy()
+    c_T_w[:3, :3] = axis_angle_to_matrix_np(rng.normal(0.0, rotation_sigma, 3)) @ c_T_w[:3, :3]
+    c_T_w[:3, 3] += rng.normal(0.0, 1.0, 3) * np.asarray(translation_sigma)
+    articulation = pose.articulation + rng.normal(0.0, articulation_sigma, (15, 3))
+    scale = pose.scale * float(np.exp(rng.normal(0.0, scale_sigma)))
+    return Pose(articulation.astype(np.float32), scale, c_T_w)
+
+
+def to_hand_frame(n_points: np.ndarray, true_c_T_w: np.ndarray, c_T_w: np.ndarray) -> np.ndarray:
+    """(N, 3) points in the true hand's normalized frame -> the normalized frame of c_T_w."""
+    w_points = n_points * NORM_HALF_SIZE_M + NORM_CENTER_W
+    w_T_true = invert_transform(c_T_w) @ true_c_T_w
+    return ((w_points @ w_T_true[:3, :3].T + w_T_true[:3, 3]) - NORM_CENTER_W) / NORM_HALF_SIZE_M
+
+
+def model_keypoints_uv(poses: list[Pose], Ks: list[np.ndarray]) -> list[np.ndarray]:
+    """(21, 2) pixels per pose: the hand model's keypoints projected with its K (one FK call)."""
+    art = torch.as_tensor(np.stack([p.articulation for p in poses]), dtype=torch.float64)
+    scale = torch.as_tensor([p.scale for p in poses], dtype=torch.float64)
+    _, w_keypoints = forward_kinematics(art, scale)
+    return [project(K, w_kp @ p.c_T_w[:3, :3].T + p.c_T_w[:3, 3])
+            for p, K, w_kp in zip(poses, Ks, w_keypoints.numpy())]
+
+
+def hand_crop(image: np.ndarray, K: np.ndarray, pose: Pose, crop_size: int, crop_scale: float,
+              scale_factor: float = 1.0, shift: tuple[float, float] = (0.0, 0.0),
+              uv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The encoder's input for one hand: (S, S, 3) uint8 crop and its (3, 3) intrinsics. The box
+    is around the pose's projected model keypoints uv (computed if not given)."""
+    if uv is None:
+        uv = model_keypoints_uv([pose], [K])[0]
+    box = box_around(uv, crop_scale, scale_factor=scale_factor, shift=shift)
+    return crop_image(image, box, crop_size), crop_intrinsics(K, box, crop_size)
+
+
+def collate(crops: list[np.ndarray], crop_Ks: list[np.ndarray], n_points: list[np.ndarray],
+            sdf_n: list[np.ndarray], poses: list[Pose]) -> Batch:
+    """Stack per-sample numpy arrays into a float32 Batch."""
+    image = torch.from_numpy(np.stack(crops)).permute(0, 3, 1, 2).float() / 255.0
+    hand = HandCondition(torch.tensor(np.stack([p.articulation for p in poses]),
+                                      dtype=torch.float32),
+                         torch.tensor([p.scale for p in poses], dtype=torch.float32),
+                         torch.tensor(np.stack([p.c_T_w for p in poses]), dtype=torch.float32))
+    return Batch(image, torch.tensor(np.stack(crop_Ks), dtype=torch.float32),
+                 torch.tensor(np.stack(n_points), dtype=torch.float32),
+                 torch.tensor(np.stack(sdf_n), dtype=torch.float32), hand)
+
+
+def _color_jitter(crop: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
+    img = crop.astype(np.float32)
+    mean = img.mean()
+    contrast = rng.uniform(1 - amount, 1 + amount)
+    gain = rng.uniform(1 - amount, 1 + amount) * rng.uniform(1 - amount / 2, 1 + amount / 2, 3)
+    return np.clip(((img - mean) * contrast + mean) * gain, 0, 255).astype(np.uint8)
+
+
+def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random.Generator,
+               crop_size: int, crop_scale: float, points_per_sample: int,
+               augment: AugmentConfig | None) -> Batch:
+    """A batch of the given samples; augment=None gives the true pose, no jitter (validation)."""
+    chosen = []
+    for i in indices:
+        s = samples[i]
+        true_pose = Pose(s.articulation, s.hand_scale, s.c_T_w)
+        if augment is None:
+            pose = true_pose
+        elif s.mp_detected and rng.random() < augment.mp_pose_probability:
+            pose = Pose(s.mp_articulation, s.mp_hand_scale, s.mp_c_T_w)
+        else:
+            pose = perturb_pose(true_pose, rng, augment.articulation_sigma_rad,
+                                augment.rotation_sigma_rad,
+                                np.asarray(augment.translation_sigma_m), augment.scale_sigma)
+        chosen.append((s, pose))
+    all_uv = model_keypoints_uv([p for _, p in chosen], [s.K for s, _ in chosen])
+    crops, Ks, pts, sdfs = [], [], [], []
+    for (s, pose), uv in zip(chosen, all_uv):
+        scale_factor, shift = 1.0, (0.0, 0.0)
+        if augment is not None:
+            jitter = augment.crop_scale_jitter
+            scale_factor = rng.uniform(1 - jitter, 1 + jitter)
+            shift = tuple(rng.uniform(-augment.crop_shift_jitter, augment.crop_shift_jitter, 2))
+        crop, crop_K = hand_crop(decode_png(s.image_png), s.K, pose, crop_size, crop_scale,
+                                 scale_factor, shift, uv)
+        if augment is not None and augment.color_jitter > 0:
+            crop = _color_jitter(crop, rng, augment.color_jitter)
+        pick = rng.choice(len(s.sdf_m), size=points_per_sample,
+                          replace=len(s.sdf_m) < points_per_sample)
+        n_true = s.n_points[pick].astype(np.float64)
+        pts.append(to_hand_frame(n_true, s.c_T_w, pose.c_T_w))
+        sdfs.append(s.sdf_m[pick].astype(np.float32) / NORM_HALF_SIZE_M)
+        crops.append(crop)
+        Ks.append(crop_K)
+    return collate(crops, Ks, pts, sdfs, [p for _, p in chosen])

@@ -1,0 +1,200 @@
+"""`ihoi eval DATA --split test -o report/`: the learned models and the no-learning floor under
+the paper's metrics, for several hand-pose conditions, with bootstrap confidence intervals.
+
+Conditions: 'true' (the true hand pose), 'noise0.5' / 'noise1' / 'noise1.5' (Gaussian noise at
+that multiple of the measured MediaPipe-fit error, see noise.py; the same noisy pose for every
+method), and 'mediapipe' (the MediaPipe fit itself, on the samples where MediaPipe found the hand).
+Failures (no mesh) count as F = 0 and are left out of the Chamfer and intersection means; their
+rate is reported. Intersection volume is between the hand mesh in the conditioning pose and the
+predicted object: the plausibility of what the system outputs.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ihoi_core.sdf.baseline import primitive_mesh
+from ihoi_core.sdf.eval_data import EvalSample, hand_result, load_eval_samples
+from ihoi_core.sdf.metrics import intersection_volume_cm3, point_metrics, sample_surface
+from ihoi_core.sdf.noise import PoseNoise, measure_estimator_error, noisy_pose
+from ihoi_core.sdf.object_model import SDFObjectModel
+from ihoi_core.sdf.progress import ProgressBar
+from ihoi_core.types import CameraIntrinsics
+
+CONDITIONS = ('true', 'noise0.5', 'noise1', 'noise1.5', 'mediapipe')
+NOISE_LEVELS = {'true': 0.0, 'noise0.5': 0.5, 'noise1': 1.0, 'noise1.5': 1.5}
+METRICS = ('f5', 'f10', 'chamfer_mm', 'intersection_cm3')
+SURFACE_POINTS = 10000
+BASELINE = 'primitive'
+
+
+def condition_pose(sample: EvalSample, index: int, condition: str, noise: PoseNoise, seed: int):
+    """The conditioning pose of a sample under a condition (None: not applicable)."""
+    if condition == 'mediapipe':
+        return sample.mp_pose
+    level = NOISE_LEVELS[condition]
+    rng = np.random.default_rng([seed, index, int(level * 1000)])
+    return noisy_pose(sample.true_pose, noise, level, rng)
+
+
+def score_mesh(c_verts: np.ndarray | None, faces: np.ndarray | None, sample: EvalSample,
+               hand_verts: np.ndarray, hand_faces: np.ndarray,
+               rng: np.random.Generator) -> dict[str, float]:
+    """The metrics of one predicted mesh (None = no mesh: F = 0, the rest NaN)."""
+    if c_verts is None or len(faces) == 0:
+        return {'f5': 0.0, 'f10': 0.0, 'chamfer_mm': float('nan'),
+                'intersection_cm3': float('nan'), 'has_mesh': 0.0}
+    true = sample.c_surface
+    if len(true) > SURFACE_POINTS:
+        true = true[rng.choice(len(true), SURFACE_POINTS, replace=False)]
+    out = point_metrics(sample_surface(c_verts, faces, SURFACE_POINTS, rng), true)
+    out['intersection_cm3'] = intersection_volume_cm3(hand_verts, hand_faces,
+                                                      c_verts.astype(np.float64), faces)
+    out['has_mesh'] = 1.0
+    return out
+
+
+def bootstrap_mean(values: np.ndarray, rng: np.random.Generator,
+                   resamples: int = 1000) -> tuple[float, float, float]:
+    """(mean, 2.5%, 97.5%) of the mean of the finite values, by bootstrap over samples."""
+    v = values[np.isfinite(values)]
+    if len(v) == 0:
+        return float('nan'), float('nan'), float('nan')
+    means = v[rng.integers(len(v), size=(resamples, len(v)))].mean(1)
+    return float(v.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def bootstrap_ratio(a: np.ndarray, b: np.ndarray, rng: np.random.Generator,
+                    resamples: int = 1000) -> tuple[float, float, float]:
+    """(mean(a) / mean(b), 2.5%, 97.5%) resampling the paired samples together."""
+    ids = rng.integers(len(a), size=(resamples, len(a)))
+    ratios = a[ids].mean(1) / np.maximum(b[ids].mean(1), 1e-12)
+    return (float(a.mean() / max(b.mean(), 1e-12)), float(np.percentile(ratios, 2.5)),
+            float(np.percentile(ratios, 97.5)))
+
+
+def evaluate_split(samples: list[EvalSample], models: dict[str, SDFObjectModel],
+                   conditions: list[str], noise: PoseNoise, seed: int,
+                   keep_meshes: int = 0) -> tuple[list[dict], list[dict]]:
+    """Per-sample records {'sample', 'condition', 'method', metrics..., 'ms'} and, for the first
+    keep_meshes samples, their meshes for the contact sheet."""
+    records, meshes = [], []
+    total = len(samples) * len(conditions)
+    bar = ProgressBar(total)
+    done = 0
+    for i, sample in enumerate(samples):
+        h, w = sample.image.shape[:2]
+        K = sample.K
+        intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
+        for condition in conditions:
+            done += 1
+            pose = condition_pose(sample, i, condition, noise, seed)
+            if pose is None:
+                continue
+            hand = hand_result(pose, K)
+            rng = np.random.default_rng([seed, i, 7])
+            for method in list(models) + [BASELINE]:
+                start = time.perf_counter()
+                if method == BASELINE:
+                    c_verts, faces = primitive_mesh(pose)
+                    status = 'ok'
+                else:
+                    mesh, status = models[method].reconstruct(sample.image, intr, hand)
+                    c_verts, faces = (mesh.c_vertices, mesh.faces) if mesh else (None, None)
+                ms = (time.perf_counter() - start) * 1000.0
+                scores = score_mesh(c_verts, faces, sample, hand.c_mesh_vertices,
+                                    hand.mesh_faces, rng)
+                records.append({'sample': i, 'object_id': sample.object_id,
+                                'family': sample.family, 'condition': condition,
+                                'method': method, 'status': status, 'ms': ms, **scores})
+                if i < keep_meshes:
+                    meshes.append({'sample': i, 'condition': condition, 'method': method,
+                                   'c_vertices': c_verts, 'faces': faces, 'hand': hand})
+            bar.update(done, f'{sample.object_id} {condition}')
+    bar.update(done, force=True)
+    bar.close()
+    return records, meshes
+
+
+def summarize(records: list[dict], seed: int) -> dict:
+    """{condition: {method: {metric: {'mean', 'ci95'}, 'no_mesh_rate', 'count', 'median_ms'}}}
+    plus paired F5 ratios of 'ours' to each other method."""
+    rng = np.random.default_rng(seed)
+    out: dict = {}
+    conditions = sorted({r['condition'] for r in records}, key=CONDITIONS.index)
+    for condition in conditions:
+        rows = [r for r in records if r['condition'] == condition]
+        methods = list(dict.fromkeys(r['method'] for r in rows))
+        out[condition] = {}
+        for method in methods:
+            sel = [r for r in rows if r['method'] == method]
+            entry = {'count': len(sel), 'no_mesh_rate': 1.0 - float(np.mean([r['has_mesh']
+                                                                            for r in sel])),
+                     'median_ms': float(np.median([r['ms'] for r in sel]))}
+            for m in METRICS:
+                mean, lo, hi = bootstrap_mean(np.array([r[m] for r in sel], float), rng)
+                entry[m] = {'mean': mean, 'ci95': [lo, hi]}
+            out[condition][method] = entry
+        if 'ours' in methods:
+            ours = np.array([r['f5'] for r in rows if r['method'] == 'ours'])
+            ratios = {}
+            for method in methods:
+                if method != 'ours':
+                    other = np.array([r['f5'] for r in rows if r['method'] == method])
+                    ratio, lo, hi = bootstrap_ratio(ours, other, rng)
+                    ratios[method] = {'ratio': ratio, 'ci95': [lo, hi]}
+            out[condition]['f5_ratio_ours_to'] = ratios
+    return out
+
+
+def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], splits: list[str],
+             conditions: list[str], max_samples: int, seed: int = 0,
+             contact_sheet_samples: int = 6, log=print) -> dict:
+    """Run every split and condition, write report.json, report.md, robustness.png and the
+    contact sheets into out_dir; returns the report."""
+    from ihoi_core.sdf.report import (write_contact_sheet, write_markdown,
+                                      write_robustness_plot)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = {'data': str(data_dir), 'seed': seed, 'methods': list(models) + [BASELINE],
+              'splits': {}}
+    per_sample = {}
+    noise = None
+    for split in splits:
+        samples = load_eval_samples(data_dir, split, max_samples, np.random.default_rng(seed))
+        if not samples:
+            raise ValueError(f'split {split!r} of {data_dir} has no samples')
+        noise = noise or _noise_model(samples)  # measured on the first split, used for all
+        log(f'{split}: {len(samples)} samples of {len({s.object_id for s in samples})} objects; '
+            f'pose noise {noise.source}')
+        records, meshes = evaluate_split(samples, models, conditions, noise, seed,
+                                         contact_sheet_samples)
+        report['splits'][split] = {
+            'num_samples': len(samples), 'num_objects': len({s.object_id for s in samples}),
+            'num_families': len({s.family for s in samples}), 'noise_model': asdict(noise),
+            'results': summarize(records, seed)}
+        per_sample[split] = records
+        write_contact_sheet(samples, meshes, out_dir / f'contact_sheet_{split}.png')
+    (out_dir / 'report.json').write_text(json.dumps(report, indent=1))
+    (out_dir / 'per_sample.json').write_text(json.dumps(per_sample))
+    write_markdown(report, out_dir / 'report.md')
+    write_robustness_plot(report, out_dir / 'robustness.png')
+    return report
+
+
+def _noise_model(samples: list[EvalSample]) -> PoseNoise:
+    with_mp = [s for s in samples if s.mp_pose is not None]
+    if not with_mp:
+        return measure_estimator_error(np.zeros(0, bool), *([np.zeros((0, 15, 3))] * 2),
+                                       *([np.zeros((0, 4, 4))] * 2), np.zeros(0), np.zeros(0))
+    return measure_estimator_error(
+        np.ones(len(with_mp), bool),
+        np.stack([s.true_pose.articulation for s in with_mp]),
+        np.stack([s.mp_pose.articulation for s in with_mp]),
+        np.stack([s.true_pose.c_T_w for s in with_mp]),
+        np.stack([s.mp_pose.c_T_w for s in with_mp]),
+        np.array([s.true_pose.scale for s in with_mp]),
+        np.array([s.mp_pose.scale for s in with_mp]))

@@ -1,0 +1,120 @@
+"""SDFObjectModel: the object stage of the pipeline (the ObjectModel protocol, types.py).
+
+Per image: crop around the fitted hand, encode once, evaluate the SDF coarse-to-fine over the
+hand's normalized box, marching cubes, then map the mesh to the camera frame with the hand's c_T_w.
+
+Left hands: the network knows right hands only. A left hand is seen in a mirrored camera
+(c' = M c, M = diag(-1, 1, 1); the image flipped left-right, cx' = W - cx), where it is a right
+hand with c'_T_w = [M R Z | M t] (Z = diag(1, 1, -1), as hand_fit.py); the predicted mesh is
+mapped back with Z and the real c_T_w, and its faces are reversed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
+from ihoi_core.sdf.checkpoint import load_model
+from ihoi_core.sdf.config import InferenceConfig
+from ihoi_core.sdf.dataset import Pose, hand_crop
+from ihoi_core.sdf.meshing import mesh_sdf
+from ihoi_core.sdf.network import HandCondition, HandObjectSDF, ImageFeatures
+from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / 'weights' / 'ihoi_sdf.pt'
+_MIRROR_CAMERA = np.diag([-1.0, 1.0, 1.0])
+_MIRROR_WRIST = np.diag([1.0, 1.0, -1.0])
+
+
+@dataclass
+class EncodedHand:
+    """One image encoded for one hand: what `query` needs (in the right-hand view)."""
+
+    features: ImageFeatures
+    condition: HandCondition  # right-hand view: c_T_w is the mirrored one for a left hand
+    mirrored: bool  # True for a left hand
+
+
+def right_hand_view(image_rgb: np.ndarray, K: np.ndarray, hand: HandResult
+                    ) -> tuple[np.ndarray, np.ndarray, Pose, bool]:
+    """The image, intrinsics and pose in which the hand is a right hand (see module doc)."""
+    pose = Pose(np.asarray(hand.articulation, np.float32), float(hand.scale),
+                np.asarray(hand.c_T_w, np.float64))
+    if hand.handedness != 'left':
+        return image_rgb, np.asarray(K, np.float64), pose, False
+    flipped = np.ascontiguousarray(image_rgb[:, ::-1])
+    K_flip = np.array(K, np.float64, copy=True)
+    K_flip[0, 2] = image_rgb.shape[1] - K_flip[0, 2]
+    c_T_w = np.eye(4)
+    c_T_w[:3, :3] = _MIRROR_CAMERA @ pose.c_T_w[:3, :3] @ _MIRROR_WRIST
+    c_T_w[:3, 3] = _MIRROR_CAMERA @ pose.c_T_w[:3, 3]
+    return flipped, K_flip, Pose(pose.articulation, pose.scale, c_T_w), True
+
+
+class SDFObjectModel:
+    """Reconstructs the held object with a trained HandObjectSDF."""
+
+    def __init__(self, weights: Path | str = DEFAULT_WEIGHTS,
+                 config: InferenceConfig = InferenceConfig(),
+                 model: HandObjectSDF | None = None):
+        """Loads `weights` (WeightsError if missing or corrupt) unless a model is given."""
+        self.model = model.eval() if model is not None else load_model(Path(weights))[0]
+        self.config = config
+
+    def warm_up(self, iterations: int = 4) -> None:
+        """Run the network a few times on a blank crop: the first calls of a new process are
+        10-20x slower (kernel selection and allocation), which a live node should not see."""
+        s = self.model.cfg.encoder.crop_size
+        K = torch.tensor([[[1.5 * s, 0.0, s / 2], [0.0, 1.5 * s, s / 2], [0.0, 0.0, 1.0]]])
+        c_T_w = torch.eye(4)[None].clone()
+        c_T_w[0, 2, 3] = 0.5
+        hand = HandCondition(torch.zeros(1, 15, 3), torch.ones(1), c_T_w)
+        points = torch.zeros(1, self.config.chunk_size, 3)
+        with torch.inference_mode():
+            for _ in range(iterations):
+                self.model.query(points, self.model.encode(torch.zeros(1, 3, s, s), K), hand)
+
+    def encode(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
+               hand: HandResult) -> EncodedHand:
+        """Crop around the hand and run the image encoder once."""
+        image, K, pose, mirrored = right_hand_view(image_rgb, intrinsics.K, hand)
+        enc = self.model.cfg.encoder
+        crop, crop_K = hand_crop(image, K, pose, enc.crop_size, enc.crop_scale)
+        image_t = torch.from_numpy(crop).permute(2, 0, 1)[None].float() / 255.0
+        with torch.no_grad():
+            features = self.model.encode(image_t, torch.tensor(crop_K[None], dtype=torch.float32))
+        condition = HandCondition(torch.tensor(pose.articulation[None], dtype=torch.float32),
+                                  torch.tensor([pose.scale], dtype=torch.float32),
+                                  torch.tensor(pose.c_T_w[None], dtype=torch.float32))
+        return EncodedHand(features, condition, mirrored)
+
+    def sdf_function(self, encoded: EncodedHand):
+        """A numpy callable (N, 3) normalized points -> (N,) SDF, normalized units."""
+        def sdf_fn(n_points: np.ndarray) -> np.ndarray:
+            with torch.inference_mode():
+                pts = torch.from_numpy(np.ascontiguousarray(n_points, np.float32))[None]
+                return self.model.query(pts, encoded.features, encoded.condition)[0].numpy()
+        return sdf_fn
+
+    def reconstruct(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
+                    hand: HandResult) -> tuple[ObjectMesh | None, str]:
+        """The object mesh in the camera frame (metres), or None and the reason."""
+        encoded = self.encode(image_rgb, intrinsics, hand)
+        cfg = self.config
+        mesh, status = mesh_sdf(self.sdf_function(encoded), cfg.chunk_size, cfg.coarse_resolution,
+                                cfg.levels, cfg.band_factor, cfg.max_points)
+        if mesh is None:
+            return None, status
+        n_verts, faces = mesh
+        w_verts = n_verts.astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W
+        if encoded.mirrored:
+            w_verts = w_verts @ _MIRROR_WRIST
+            faces = faces[:, ::-1]
+        c_T_w = np.asarray(hand.c_T_w, np.float64)
+        c_verts = w_verts @ c_T_w[:3, :3].T + c_T_w[:3, 3]
+        if not np.isfinite(c_verts).all():
+            return None, 'non-finite mesh vertices (bad hand transform?)'
+        return ObjectMesh(c_verts.astype(np.float32), np.ascontiguousarray(faces, np.int32)), 'ok'

@@ -1,0 +1,111 @@
+"""The object stage: weights loading errors, status paths, the camera frame and left hands."""
+import numpy as np
+import pytest
+import torch
+
+from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
+from ihoi_core.geometry import make_transform, rot_x, rot_z
+from ihoi_core.sdf.checkpoint import FORMAT, WeightsError, load_model, save_atomic
+from ihoi_core.sdf.config import DecoderConfig, EncoderConfig, ModelConfig
+from ihoi_core.sdf.network import HandObjectSDF
+from ihoi_core.sdf.object_model import SDFObjectModel, right_hand_view
+from ihoi_core.types import CameraIntrinsics, HandResult
+
+SMALL = ModelConfig(EncoderConfig(crop_size=64, stem_channels=8, stage_channels=(8, 16, 16, 16),
+                                  pixel_dim=4, global_dim=8), DecoderConfig(hidden=32))
+MIRROR = np.diag([-1.0, 1.0, 1.0])
+ZFLIP = np.diag([1.0, 1.0, -1.0])
+
+
+def _hand(handedness='right', c_T_w=None):
+    if c_T_w is None:
+        rot = rot_z(0.4) @ rot_x(0.2)
+        c_T_w = make_transform(rot, np.array([0.02, -0.01, 0.5]) - rot @ NORM_CENTER_W)
+    return HandResult(handedness, 1.0, np.zeros((15, 3)), 1.0, c_T_w, np.zeros((21, 2)),
+                      np.zeros((21, 3)), 0.0, np.zeros((0, 3)), np.zeros((0, 3), np.int32))
+
+
+INTR = CameraIntrinsics(300.0, 300.0, 150.0, 110.0, 320, 240)
+IMAGE = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+
+
+def test_missing_weights_file(tmp_path):
+    with pytest.raises(WeightsError, match='not found'):
+        SDFObjectModel(tmp_path / 'nope.pt')
+
+
+def test_corrupt_weights_file(tmp_path):
+    path = tmp_path / 'bad.pt'
+    path.write_bytes(b'\x00garbage' * 100)
+    with pytest.raises(WeightsError, match='corrupt'):
+        SDFObjectModel(path)
+    foreign = tmp_path / 'foreign.pt'
+    torch.save({'state_dict': {}}, foreign)
+    with pytest.raises(WeightsError, match='not an ihoi SDF weights file'):
+        SDFObjectModel(foreign)
+    mismatched = tmp_path / 'mismatched.pt'
+    save_atomic({'format': FORMAT, 'model_config': SMALL.to_dict(),
+                 'state_dict': {'x': torch.zeros(1)}}, mismatched)
+    with pytest.raises(WeightsError, match='does not match'):
+        SDFObjectModel(mismatched)
+
+
+def test_weights_round_trip(tmp_path):
+    torch.manual_seed(0)
+    model = HandObjectSDF(SMALL)
+    path = tmp_path / 'w.pt'
+    save_atomic({'format': FORMAT, 'model_config': SMALL.to_dict(),
+                 'state_dict': model.state_dict()}, path)
+    loaded, _ = load_model(path)
+    assert loaded.cfg == SMALL
+    for a, b in zip(model.state_dict().values(), loaded.state_dict().values()):
+        torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize('bias, reason', [(0.2, 'positive everywhere'),
+                                          (-0.2, 'negative everywhere')])
+def test_constant_fields_give_no_mesh(bias, reason):
+    model = HandObjectSDF(SMALL)
+    with torch.no_grad():
+        model.decoder.out.weight.zero_()
+        model.decoder.out.bias.fill_(bias)
+    mesh, status = SDFObjectModel(model=model).reconstruct(IMAGE, INTR, _hand())
+    assert mesh is None and reason in status
+
+
+class SphereModel(SDFObjectModel):
+    """The object stage with an analytic sphere in place of the network's prediction."""
+
+    def sdf_function(self, encoded):
+        return lambda p: (np.linalg.norm(p - np.array([0.2, 0.0, -0.1]), axis=1) - 0.4
+                          ).astype(np.float32)
+
+
+@pytest.mark.parametrize('handedness', ['right', 'left'])
+def test_mesh_is_in_the_camera_frame(handedness):
+    hand = _hand(handedness)
+    mesh, status = SphereModel(model=HandObjectSDF(SMALL)).reconstruct(IMAGE, INTR, hand)
+    assert status == 'ok'
+    w_centre = NORM_CENTER_W + NORM_HALF_SIZE_M * np.array([0.2, 0.0, -0.1])
+    if handedness == 'left':
+        w_centre = ZFLIP @ w_centre  # a left hand's wrist frame mirrors the right model's
+    c_centre = hand.c_T_w[:3, :3] @ w_centre + hand.c_T_w[:3, 3]
+    r = np.linalg.norm(mesh.c_vertices - c_centre, axis=1)
+    assert np.abs(r - 0.4 * NORM_HALF_SIZE_M).max() < 2.0 / 64 * NORM_HALF_SIZE_M
+    tri = mesh.c_vertices[mesh.faces].astype(np.float64)
+    volume = np.einsum('ij,ij->i', tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6
+    assert volume > 0  # outward faces for both hands
+    assert np.isfinite(mesh.c_vertices).all()
+
+
+def test_left_hand_view_is_the_mirrored_right_hand():
+    right = _hand('right')
+    c_T_w_left = make_transform(MIRROR @ right.c_T_w[:3, :3] @ ZFLIP, MIRROR @ right.c_T_w[:3, 3])
+    flipped = np.ascontiguousarray(IMAGE[:, ::-1])
+    K_left = INTR.K.copy()
+    K_left[0, 2] = INTR.width - INTR.cx  # the mirrored camera of the flipped image
+    image, K, pose, mirrored = right_hand_view(flipped, K_left, _hand('left', c_T_w_left))
+    assert mirrored
+    np.testing.assert_array_equal(image, IMAGE)
+    np.testing.assert_allclose(K, INTR.K)
+    np.testing.assert_allclose(pose.c_T_w, right.c_T_w, atol=1e-12)

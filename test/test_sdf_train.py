@@ -1,0 +1,99 @@
+"""The training loop on a tiny fake dataset: checkpoints, resuming, learning; the dataset's
+hand-frame bookkeeping; the evaluation harness end to end."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from ihoi_core.sdf.checkpoint import read_checkpoint
+from ihoi_core.sdf.config import (AugmentConfig, DecoderConfig, EncoderConfig, ModelConfig,
+                                  TrainConfig)
+from ihoi_core.sdf.dataset import load_compact, make_batch, to_hand_frame
+from ihoi_core.sdf.train import train
+from sdf_fakes import write_fake_dataset
+
+SMALL = ModelConfig(EncoderConfig(crop_size=64, stem_channels=8, stage_channels=(8, 16, 16, 16),
+                                  pixel_dim=4, global_dim=8), DecoderConfig(hidden=32))
+TINY = TrainConfig(iterations=2, batch_size=2, points_per_sample=64, points_kept_per_sample=512,
+                   checkpoint_every=1, log_every=1, val_every=1, val_samples=2, threads=1)
+
+
+@pytest.fixture(scope='module')
+def fake_data(tmp_path_factory):
+    return write_fake_dataset(tmp_path_factory.mktemp('fake') / 'data', 4)
+
+
+def test_two_iterations_write_a_checkpoint_and_resume(fake_data, tmp_path):
+    out = tmp_path / 'run'
+    latest = train(fake_data, out, SMALL, TINY, log=lambda *a: None)
+    state = read_checkpoint(latest)
+    assert state['step'] == 2 and (out / 'checkpoints' / 'step_0000002.pt').exists()
+    assert (out / 'loss_curves.png').stat().st_size > 0
+    assert len(state['history']['train']) == 2 and len(state['history']['val']) == 2
+    messages = []
+    train(fake_data, out, SMALL, replace(TINY, iterations=4), log=messages.append)
+    assert any('resumed' in m and 'step 2' in m for m in messages)
+    resumed = read_checkpoint(out / 'checkpoints' / 'latest.pt')
+    assert resumed['step'] == 4
+    kept = sorted(p.name for p in (out / 'checkpoints').glob('step_*.pt'))
+    assert kept == ['step_0000002.pt', 'step_0000003.pt', 'step_0000004.pt']
+    # Resuming continues exactly: 2 + 2 iterations equal 4 in one go.
+    straight = read_checkpoint(train(fake_data, tmp_path / 'straight', SMALL,
+                                     replace(TINY, iterations=4), log=lambda *a: None))
+    for key, value in straight['state_dict'].items():
+        torch.testing.assert_close(resumed['state_dict'][key], value)
+
+
+def test_resume_refuses_another_model_config(fake_data, tmp_path):
+    train(fake_data, tmp_path, SMALL, TINY, log=lambda *a: None)
+    with pytest.raises(Exception, match='another model config'):
+        train(fake_data, tmp_path, replace(SMALL, conditioning='none'), TINY, log=lambda *a: None)
+
+
+def test_the_loop_learns_an_overfit(fake_data, tmp_path):
+    torch.manual_seed(0)
+    cfg = replace(TINY, iterations=100, batch_size=2, points_per_sample=256, val_every=100,
+                  checkpoint_every=100, learning_rate=2e-3,
+                  augment=AugmentConfig(mp_pose_probability=0.0, articulation_sigma_rad=0.0,
+                                        rotation_sigma_rad=0.0, translation_sigma_m=(0, 0, 0),
+                                        scale_sigma=0.0, crop_scale_jitter=0.0,
+                                        crop_shift_jitter=0.0, color_jitter=0.0))
+    state = read_checkpoint(train(fake_data, tmp_path, SMALL, cfg, log=lambda *a: None))
+    l1 = [r['l1'] for r in state['history']['train']]
+    assert np.mean(l1[-10:]) < 0.6 * np.mean(l1[:5])
+
+
+def test_batches_move_labels_into_the_conditioning_hand_frame(fake_data):
+    rng = np.random.default_rng(0)
+    samples = load_compact(fake_data, 'train', 512, rng)
+    s = samples[0]
+    # A pose shifted by 1 cm along camera x: the same world point is 1 cm further left in it.
+    shifted = s.c_T_w.copy()
+    shifted[:3, 3] += [0.01, 0.0, 0.0]
+    n_true = s.n_points[:5].astype(np.float64)
+    n_shifted = to_hand_frame(n_true, s.c_T_w, shifted)
+    c_true = (n_true * 0.12 + [0.07, 0, -0.04]) @ s.c_T_w[:3, :3].T + s.c_T_w[:3, 3]
+    c_shifted = (n_shifted * 0.12 + [0.07, 0, -0.04]) @ shifted[:3, :3].T + shifted[:3, 3]
+    np.testing.assert_allclose(c_shifted, c_true, atol=1e-6)  # c_T_w is stored in float32
+    batch = make_batch(samples, np.array([0, 1]), rng, 64, 1.5, 100, None)
+    assert batch.image.shape == (2, 3, 64, 64) and batch.n_points.shape == (2, 100, 3)
+    assert batch.sdf.shape == (2, 100) and batch.hand.c_T_w.shape == (2, 4, 4)
+    noisy = make_batch(samples, np.array([0, 1]), rng, 64, 1.5, 100, AugmentConfig())
+    assert torch.isfinite(noisy.n_points).all() and torch.isfinite(noisy.image).all()
+
+
+def test_evaluation_writes_the_report(fake_data, tmp_path):
+    from ihoi_core.sdf.evaluate import evaluate
+    from ihoi_core.sdf.network import HandObjectSDF
+    from ihoi_core.sdf.object_model import SDFObjectModel
+    torch.manual_seed(0)
+    models = {'ours': SDFObjectModel(model=HandObjectSDF(SMALL))}
+    report = evaluate(fake_data, tmp_path, models, ['test'], ['true', 'noise1'], 2, seed=0,
+                      contact_sheet_samples=1, log=lambda *a: None)
+    res = report['splits']['test']['results']
+    assert set(res) == {'true', 'noise1'}
+    assert res['true']['primitive']['f10']['mean'] > 0  # the ellipsoid sits near the sphere
+    assert 0.0 <= res['true']['ours']['no_mesh_rate'] <= 1.0
+    for name in ('report.json', 'report.md', 'robustness.png', 'contact_sheet_test.png'):
+        assert (tmp_path / name).stat().st_size > 0
