@@ -10,7 +10,7 @@ ihoi_node:
     cx: 0.0
     cy: 0.0
     checkpoint: ''  # object model weights; '' = the shipped weights (if any), none = hands only
-    mesh_resolution: 64  # marching-cubes grid of the object mesh, cells per side (16-256)
+    mesh_resolution: 64  # finest marching-cubes grid of the object mesh: 16, 32, 64 or 128
     publish_debug_image: true  # publish ~/debug_image (the overlay; drawn only when watched)
     reliable_qos: false  # reliable input subscriptions (bag replay) instead of sensor-data QoS
     max_image_pixels: 16777216  # images with more pixels (here 4096 x 4096) are skipped

@@ -23,13 +23,24 @@ def resolve_checkpoint(checkpoint: str) -> Path | None:
     return path
 
 
-def load_object_model(checkpoint: str) -> ObjectModel | None:
-    """The object stage for a checkpoint setting, or None for hands only.
+MESH_RESOLUTIONS = (16, 32, 64, 128)  # cells per side of the finest marching-cubes grid
 
-    Raises FileNotFoundError (missing file) or ValueError (corrupt or incompatible file).
+
+def load_object_model(checkpoint: str, mesh_resolution: int = 64) -> ObjectModel | None:
+    """The object stage for a checkpoint setting, warmed up, or None for hands only.
+
+    mesh_resolution: cells per side of the finest grid over the normalized box (coarse-to-fine
+    from 8 cells). Raises FileNotFoundError (missing file) or ValueError (corrupt or
+    incompatible file, or an unsupported resolution).
     """
+    if mesh_resolution not in MESH_RESOLUTIONS:
+        raise ValueError(f'mesh_resolution must be one of {MESH_RESOLUTIONS}, got {mesh_resolution}')
     path = resolve_checkpoint(checkpoint)
     if path is None:
         return None
+    from ihoi_core.sdf.config import InferenceConfig
     from ihoi_core.sdf.object_model import SDFObjectModel
-    return SDFObjectModel.from_checkpoint(path)
+    levels = {16: 1, 32: 2, 64: 3, 128: 4}[mesh_resolution]  # 9 points per axis, halved per level
+    model = SDFObjectModel(path, InferenceConfig(coarse_resolution=9, levels=levels))
+    model.warm_up()
+    return model

@@ -25,7 +25,7 @@ from rclpy.validate_topic_name import validate_topic_name
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from visualization_msgs.msg import Marker
 
-from ihoi_core.object_loading import load_object_model, resolve_checkpoint
+from ihoi_core.object_loading import MESH_RESOLUTIONS, load_object_model, resolve_checkpoint
 from ihoi_core.overlay import draw_overlay
 from ihoi_core.pipeline import HAND_CHOICES
 from ihoi_core.types import InputError
@@ -82,8 +82,9 @@ DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change c
                     "them, 'none' = hands only",
         read_only=True),
     'mesh_resolution': ParameterDescriptor(
-        description='Marching-cubes grid of the object mesh, cells per side', read_only=True,
-        integer_range=[IntegerRange(from_value=16, to_value=256)]),
+        description='Finest marching-cubes grid of the object mesh, cells per side of the '
+                    f'24 cm box: one of {", ".join(map(str, MESH_RESOLUTIONS))}', read_only=True,
+        integer_range=[IntegerRange(from_value=16, to_value=128)]),
     'publish_debug_image': ParameterDescriptor(
         description='Publish ~/debug_image, the image with the fitted hand drawn over it '
                     '(drawn only while something subscribes)'),
@@ -293,6 +294,8 @@ def parameter_problem(name: str, value) -> str:
         return f'must be one of {", ".join(HAND_CHOICES)}, got {value!r}'
     if name in ('fx', 'fy', 'cx', 'cy', 'diagnostics_period_s') and value != value:
         return 'must be a number, got NaN'
+    if name == 'mesh_resolution' and value not in MESH_RESOLUTIONS:
+        return f'must be one of {", ".join(map(str, MESH_RESOLUTIONS))}, got {value}'
     if name == 'checkpoint':
         try:
             resolve_checkpoint(value)
@@ -304,17 +307,14 @@ def parameter_problem(name: str, value) -> str:
 def build_pipeline(settings: NodeSettings):
     """ihoi_core's Pipeline for these settings; StartupError (one line) when it cannot be built."""
     from ihoi_core.pipeline import Pipeline, PipelineConfig
-    supported = {item.name for item in fields(PipelineConfig)}
-    wanted = {'hand': settings.hand, 'max_image_pixels': settings.max_image_pixels,
-              'mesh_resolution': settings.mesh_resolution}
     try:
-        object_model = load_object_model(settings.checkpoint)
+        object_model = load_object_model(settings.checkpoint, settings.mesh_resolution)
     except (OSError, ValueError, RuntimeError) as error:  # missing, corrupt, incompatible
         raise StartupError(f'cannot load the object model checkpoint: {error}') from None
     except Exception as error:  # noqa: BLE001 (anything else is still one line, not a traceback)
         raise StartupError(f'cannot load the object model checkpoint {settings.checkpoint!r}: '
                            f'{type(error).__name__}: {error}') from None
-    config = PipelineConfig(**{k: v for k, v in wanted.items() if k in supported})
+    config = PipelineConfig(hand=settings.hand, max_image_pixels=settings.max_image_pixels)
     try:
         return Pipeline(config, object_model)
     except Exception as error:  # noqa: BLE001 (e.g. MediaPipe missing: one line at start-up)

@@ -19,7 +19,7 @@ from ihoi_core.sdf.network import HandObjectSDF
 FORMAT = 'ihoi-sdf-1'
 
 
-class WeightsError(RuntimeError):
+class WeightsError(ValueError):
     """A weights file is missing, unreadable or not an SDF model of this project."""
 
 

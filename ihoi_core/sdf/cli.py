@@ -66,9 +66,10 @@ def _eval(args) -> int:
     import torch
 
     from ihoi_core.sdf.evaluate import CONDITIONS, evaluate
-    from ihoi_core.sdf.object_model import DEFAULT_WEIGHTS, SDFObjectModel
+    from ihoi_core.object_loading import SHIPPED_WEIGHTS
+    from ihoi_core.sdf.object_model import SDFObjectModel
     torch.set_num_threads(args.threads)
-    models = {'ours': SDFObjectModel(args.weights or DEFAULT_WEIGHTS)}
+    models = {'ours': SDFObjectModel(args.weights or SHIPPED_WEIGHTS)}
     if args.ablation_none:
         models['none'] = SDFObjectModel(args.ablation_none)
     if args.ablation_raw_pose:

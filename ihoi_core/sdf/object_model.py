@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
+from ihoi_core.object_loading import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.dataset import Pose, hand_crop
@@ -24,7 +25,6 @@ from ihoi_core.sdf.meshing import mesh_sdf
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF, ImageFeatures
 from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / 'weights' / 'ihoi_sdf.pt'
 _MIRROR_CAMERA = np.diag([-1.0, 1.0, 1.0])
 _MIRROR_WRIST = np.diag([1.0, 1.0, -1.0])
 
@@ -57,7 +57,7 @@ def right_hand_view(image_rgb: np.ndarray, K: np.ndarray, hand: HandResult
 class SDFObjectModel:
     """Reconstructs the held object with a trained HandObjectSDF."""
 
-    def __init__(self, weights: Path | str = DEFAULT_WEIGHTS,
+    def __init__(self, weights: Path | str = SHIPPED_WEIGHTS,
                  config: InferenceConfig = InferenceConfig(),
                  model: HandObjectSDF | None = None):
         """Loads `weights` (WeightsError if missing or corrupt) unless a model is given."""
