@@ -22,6 +22,8 @@ def _add_pipeline_args(parser: argparse.ArgumentParser) -> None:
                         help='which hand gets the object when several are visible')
     parser.add_argument('--checkpoint', default='',
                         help="object model weights: '' = shipped weights, 'none' = hands only")
+    parser.add_argument('--refine', action='store_true',
+                        help='test-time refinement of the hand against the object (slower)')
     parser.add_argument('--mesh-resolution', type=int, default=64, choices=(16, 32, 64, 128),
                         help='finest marching-cubes grid of the object mesh, cells per side')
     _add_camera_args(parser)
@@ -44,7 +46,7 @@ def build_pipeline(args):
     """Pipeline from the common CLI flags; raises FileNotFoundError/ValueError with a message."""
     from ihoi_core.object_loading import load_object_model
     from ihoi_core.pipeline import Pipeline, PipelineConfig
-    return Pipeline(PipelineConfig(hand=args.hand),
+    return Pipeline(PipelineConfig(hand=args.hand, refine=args.refine),
                     load_object_model(args.checkpoint, args.mesh_resolution))
 
 

@@ -95,6 +95,20 @@ def inverse_kinematics(w_keypoints: np.ndarray) -> np.ndarray:
     return articulation
 
 
+def posed_keypoints(articulation: np.ndarray, scale: float, c_T_w: np.ndarray,
+                    left: bool) -> np.ndarray:
+    """(21, 3) camera-frame keypoints of a fitted hand (c_T_w maps a left hand's mirrored frame)."""
+    _, w_keypoints = forward_kinematics_np(articulation, scale)
+    if left:
+        w_keypoints = w_keypoints @ MIRROR_WRIST
+    return w_keypoints @ c_T_w[:3, :3].T + c_T_w[:3, 3]
+
+
+def reprojection_error(intr: CameraIntrinsics, c_keypoints: np.ndarray, uv: np.ndarray) -> float:
+    """Mean pixel distance between projected keypoints (21, 3) and detected ones (21, 2)."""
+    return float(np.linalg.norm(_project(intr, c_keypoints) - uv, axis=1).mean())
+
+
 def _project(intr: CameraIntrinsics, c_points: np.ndarray) -> np.ndarray:
     z = np.maximum(c_points[:, 2], 1e-6)
     return np.stack([intr.fx * c_points[:, 0] / z + intr.cx, intr.fy * c_points[:, 1] / z + intr.cy], 1)
@@ -142,7 +156,7 @@ def fit_hand(keypoints_2d: np.ndarray, world_keypoints: np.ndarray, handedness: 
         if ok and tvec[2] > 0:
             c_R_w, c_t_w = cv2.Rodrigues(rvec)[0], tvec
     c_keypoints = w_keypoints @ c_R_w.T + c_t_w
-    error = float(np.linalg.norm(_project(intrinsics, c_keypoints) - uv, axis=1).mean())
+    error = reprojection_error(intrinsics, c_keypoints, uv)
     c_T_w = make_transform(c_R_w, c_t_w)
     if left:  # back to the hand that was seen: reflect the camera, keep a proper rotation
         c_T_w = make_transform(MIRROR_CAMERA @ c_R_w @ MIRROR_WRIST, MIRROR_CAMERA @ c_t_w)

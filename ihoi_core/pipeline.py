@@ -7,9 +7,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ihoi_core.geometry import transform_points
-from ihoi_core.hand_fit import HandFitConfig, fit_hand
+from ihoi_core.hand_fit import (HandFit, HandFitConfig, fit_hand, posed_keypoints,
+                                reprojection_error)
 from ihoi_core.hand_mesh import hand_mesh, mirror_faces
 from ihoi_core.mediapipe_hands import DetectorConfig, HandDetection, MediaPipeHands
+from ihoi_core.refine import RefineConfig, refine_hand
 from ihoi_core.types import CameraIntrinsics, HandResult, InputError, ObjectModel, PipelineResult
 
 HAND_CHOICES = ('largest', 'right', 'left')
@@ -26,6 +28,8 @@ class PipelineConfig:
     handedness_check_below: float = 0.9
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     fit: HandFitConfig = field(default_factory=HandFitConfig)
+    refine: bool = False  # test-time refinement of the chosen hand against the object (refine.py)
+    refinement: RefineConfig = field(default_factory=RefineConfig)
 
     def __post_init__(self):
         if self.hand not in HAND_CHOICES:
@@ -83,9 +87,23 @@ class Pipeline:
             result.object_status = 'no hand'
         elif self.object_model is not None:
             start = time.perf_counter()
-            result.object_mesh, result.object_status = self.object_model.reconstruct(
-                image_rgb, intrinsics, result.hand)
+            sdf_fn = None
+            if self.config.refine:
+                result.object_mesh, result.object_status, sdf_fn = \
+                    self.object_model.reconstruct_with_field(image_rgb, intrinsics, result.hand)
+            else:
+                result.object_mesh, result.object_status = self.object_model.reconstruct(
+                    image_rgb, intrinsics, result.hand)
             timings['object'] = _ms_since(start)
+            if sdf_fn is not None:
+                start = time.perf_counter()
+                refined = self._refine(result.hand, sdf_fn, intrinsics)
+                result.hands[result.hands.index(result.hand)] = refined
+                result.hand = refined
+                # As the paper: the SDF was fixed while refining; recompute it once.
+                result.object_mesh, result.object_status = self.object_model.reconstruct(
+                    image_rgb, intrinsics, refined)
+                timings['refine'] = _ms_since(start)
         timings['total'] = sum(timings.values())
         return result
 
@@ -98,6 +116,16 @@ class Pipeline:
             return intrinsics.scaled_to(w, h)
         return intrinsics
 
+    def _refine(self, hand: HandResult, sdf_fn, intrinsics: CameraIntrinsics) -> HandResult:
+        left = hand.handedness == 'left'
+        out = refine_hand(self.mesh, hand.articulation, hand.scale, hand.c_T_w, left,
+                          hand.keypoints_2d, intrinsics, sdf_fn, self.config.refinement)
+        c_keypoints = posed_keypoints(out.articulation, hand.scale, out.c_T_w, left)
+        fit = HandFit(out.articulation, hand.scale, out.c_T_w, c_keypoints,
+                      reprojection_error(intrinsics, c_keypoints, hand.keypoints_2d))
+        det = HandDetection(hand.keypoints_2d, np.zeros((21, 3)), hand.handedness, hand.score)
+        return self._hand_result(det, fit)
+
     def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics) -> HandResult:
         fit = fit_hand(det.keypoints_2d, det.world_keypoints, det.handedness, intrinsics,
                        self.config.fit)
@@ -108,6 +136,9 @@ class Pipeline:
             if other_fit.reprojection_error_px < fit.reprojection_error_px:
                 det = HandDetection(det.keypoints_2d, det.world_keypoints, other, 1.0 - det.score)
                 fit = other_fit
+        return self._hand_result(det, fit)
+
+    def _hand_result(self, det: HandDetection, fit: HandFit) -> HandResult:
         w_vertices = self.mesh.pose_np(fit.articulation, fit.scale)
         faces = self.mesh.faces
         if det.handedness == 'left':

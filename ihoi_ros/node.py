@@ -50,6 +50,7 @@ class NodeSettings:
     cy: float = 0.0
     checkpoint: str = ''  # object model weights; '' = the shipped ones (if any), 'none' = hands
     mesh_resolution: int = 64  # marching-cubes grid of the object mesh, cells per side
+    refine: bool = False  # test-time refinement of the hand against the object (costs time)
     publish_debug_image: bool = True  # publish ~/debug_image (the overlay)
     reliable_qos: bool = False  # reliable subscriptions (bag replay) instead of sensor-data QoS
     max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # larger images are skipped with a warning
@@ -85,6 +86,9 @@ DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change c
         description='Finest marching-cubes grid of the object mesh, cells per side of the '
                     f'24 cm box: one of {", ".join(map(str, MESH_RESOLUTIONS))}', read_only=True,
         integer_range=[IntegerRange(from_value=16, to_value=128)]),
+    'refine': ParameterDescriptor(
+        description='Test-time refinement of the hand against the predicted object (paper Sec. '
+                    '3.4); adds a second object pass per frame', read_only=True),
     'publish_debug_image': ParameterDescriptor(
         description='Publish ~/debug_image, the image with the fitted hand drawn over it '
                     '(drawn only while something subscribes)'),
@@ -314,7 +318,8 @@ def build_pipeline(settings: NodeSettings):
     except Exception as error:  # noqa: BLE001 (anything else is still one line, not a traceback)
         raise StartupError(f'cannot load the object model checkpoint {settings.checkpoint!r}: '
                            f'{type(error).__name__}: {error}') from None
-    config = PipelineConfig(hand=settings.hand, max_image_pixels=settings.max_image_pixels)
+    config = PipelineConfig(hand=settings.hand, max_image_pixels=settings.max_image_pixels,
+                            refine=settings.refine)
     try:
         return Pipeline(config, object_model)
     except Exception as error:  # noqa: BLE001 (e.g. MediaPipe missing: one line at start-up)

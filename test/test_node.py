@@ -317,13 +317,11 @@ def test_config_yaml_lists_every_parameter_with_its_default(context):
         node.destroy_node()
 
 
-def test_mesh_resolution_default_matches_the_pipeline_config():
-    from dataclasses import fields
-    from ihoi_core.pipeline import PipelineConfig
-    names = {item.name: item.default for item in fields(PipelineConfig)}
-    if 'mesh_resolution' not in names:
-        pytest.skip('PipelineConfig has no mesh_resolution yet')
-    assert names['mesh_resolution'] == NodeSettings().mesh_resolution
+def test_mesh_resolution_default_matches_the_object_loader():
+    import inspect
+    from ihoi_core.object_loading import MESH_RESOLUTIONS, load_object_model
+    default = inspect.signature(load_object_model).parameters['mesh_resolution'].default
+    assert NodeSettings().mesh_resolution == default and default in MESH_RESOLUTIONS
 
 
 @pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason='ihoi_core/assets/sample_hand.png missing')

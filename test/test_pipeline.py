@@ -32,8 +32,23 @@ def _detection(handedness, offset_x, size):
 
 
 class _Sphere:
+    """A 4 cm ball just under the palm of the first hand it is given, fixed in the camera."""
+
+    def __init__(self):
+        self.c_centre = None
+        self.calls = []
+
     def reconstruct(self, image_rgb, intrinsics, hand):
+        self.calls.append(hand.articulation.copy())
         return ObjectMesh(hand.c_keypoints[:3].astype(np.float32), np.array([[0, 1, 2]])), 'ok'
+
+    def reconstruct_with_field(self, image_rgb, intrinsics, hand):
+        import torch
+        if self.c_centre is None:
+            self.c_centre = torch.tensor(hand.c_T_w[:3, :3] @ [0.075, 0.0, -0.06]
+                                         + hand.c_T_w[:3, 3], dtype=torch.float32)
+        mesh, status = self.reconstruct(image_rgb, intrinsics, hand)
+        return mesh, status, lambda c_points: (c_points - self.c_centre).norm(dim=-1) - 0.04
 
 
 @pytest.mark.parametrize('policy,expected', [('largest', 'left'), ('right', 'right'),
@@ -107,3 +122,31 @@ def test_unsure_handedness_is_decided_by_the_fit():
     pipe = Pipeline(PipelineConfig(), None, _KnownHands([sure]))
     hand = pipe(np.zeros((480, 640, 3), np.uint8)).hand
     assert hand.handedness == 'left'
+
+
+def test_refinement_moves_fingers_out_of_the_object_and_recomputes_it():
+    det = _detection('right', 0.0, 1.0)
+    art = np.zeros((15, 3))
+    art[[0, 1, 3, 4, 6, 7, 9, 10], 1] = 0.9  # fingers curled into the ball under the palm
+    _, w_kp = forward_kinematics_np(art)
+    c_R_w = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1]])
+    c_kp = w_kp @ c_R_w.T + [0.0, 0.0, 0.5]
+    det.keypoints_2d = c_kp[:, :2] / c_kp[:, 2:] * 640 + [320, 240]
+    det.world_keypoints = c_kp - c_kp.mean(0)
+    sphere = _Sphere()
+    config = PipelineConfig(refine=True)
+    result = Pipeline(config, sphere, _KnownHands([det]))(np.zeros((480, 640, 3), np.uint8))
+    assert 'refine' in result.timings_ms and len(sphere.calls) == 2  # recomputed once
+    before, after = sphere.calls
+    np.testing.assert_allclose(after, result.hand.articulation)
+    assert not np.allclose(before, after)
+    import torch
+    from ihoi_core.hand_mesh import hand_mesh
+
+    def deepest(articulation):
+        w_v = hand_mesh().pose_np(articulation)
+        c_v = torch.tensor(w_v @ c_R_w.T + [0.0, 0.0, 0.5], dtype=torch.float32)
+        return float(-((c_v - sphere.c_centre).norm(dim=-1) - 0.04).min())
+
+    assert deepest(after) < 0.7 * deepest(before)
+    assert result.hand.reprojection_error_px < 8.0

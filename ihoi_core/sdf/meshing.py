@@ -126,6 +126,11 @@ def mesh_sdf(sdf_fn: SDFFunction, chunk_size: int, coarse_resolution: int = 9, l
     (None, reason) when there is no surface or the SDF is not finite.
     """
     grid, _ = sparse_grid(sdf_fn, chunk_size, coarse_resolution, levels, band_factor, max_points)
+    return mesh_from_grid(grid)
+
+
+def mesh_from_grid(grid: np.ndarray) -> tuple[Mesh | None, str]:
+    """The mesh of a grid from sparse_grid, or None and the reason (see mesh_sdf)."""
     if not np.isfinite(grid).all():
         return None, 'the predicted SDF has non-finite values'
     if not (grid < 0).any():

@@ -21,7 +21,7 @@ from ihoi_core.object_loading import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.dataset import Pose, hand_crop
-from ihoi_core.sdf.meshing import mesh_sdf
+from ihoi_core.sdf.meshing import mesh_from_grid, sparse_grid
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF, ImageFeatures
 from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh
 
@@ -102,12 +102,21 @@ class SDFObjectModel:
     def reconstruct(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
                     hand: HandResult) -> tuple[ObjectMesh | None, str]:
         """The object mesh in the camera frame (metres), or None and the reason."""
+        mesh, status, _ = self.reconstruct_with_field(image_rgb, intrinsics, hand)
+        return mesh, status
+
+    def reconstruct_with_field(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
+                               hand: HandResult):
+        """Like reconstruct, plus the predicted field as a fixed camera-frame SDF: a torch
+        callable (N, 3) camera-frame metres -> (N,) metres, differentiable in the points
+        (trilinear on the meshing grid), for test-time refinement. None when there is no mesh."""
         encoded = self.encode(image_rgb, intrinsics, hand)
         cfg = self.config
-        mesh, status = mesh_sdf(self.sdf_function(encoded), cfg.chunk_size, cfg.coarse_resolution,
-                                cfg.levels, cfg.band_factor, cfg.max_points)
+        grid, _ = sparse_grid(self.sdf_function(encoded), cfg.chunk_size, cfg.coarse_resolution,
+                              cfg.levels, cfg.band_factor, cfg.max_points)
+        mesh, status = mesh_from_grid(grid)
         if mesh is None:
-            return None, status
+            return None, status, None
         n_verts, faces = mesh
         w_verts = n_verts.astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W
         if encoded.mirrored:
@@ -116,5 +125,26 @@ class SDFObjectModel:
         c_T_w = np.asarray(hand.c_T_w, np.float64)
         c_verts = w_verts @ c_T_w[:3, :3].T + c_T_w[:3, 3]
         if not np.isfinite(c_verts).all():
-            return None, 'non-finite mesh vertices (bad hand transform?)'
-        return ObjectMesh(c_verts.astype(np.float32), np.ascontiguousarray(faces, np.int32)), 'ok'
+            return None, 'non-finite mesh vertices (bad hand transform?)', None
+        mesh = ObjectMesh(c_verts.astype(np.float32), np.ascontiguousarray(faces, np.int32))
+        return mesh, 'ok', _camera_sdf(grid, c_T_w, encoded.mirrored)
+
+
+def _camera_sdf(grid: np.ndarray, c_T_w: np.ndarray, mirrored: bool):
+    """Fixed SDF (metres) at camera-frame points from a normalized-frame grid indexed [x, y, z]."""
+    volume = torch.from_numpy(np.ascontiguousarray(grid, np.float32))[None, None]  # (1,1,X,Y,Z)
+    w_T_c = np.linalg.inv(c_T_w)
+    if mirrored:  # the grid lives in the right-hand view: w_right = Z w_left
+        w_T_c = np.diag([1.0, 1.0, -1.0, 1.0]) @ w_T_c
+    w_R_c = torch.tensor(w_T_c[:3, :3], dtype=torch.float32)
+    w_t_c = torch.tensor(w_T_c[:3, 3], dtype=torch.float32)
+    centre = torch.tensor(NORM_CENTER_W, dtype=torch.float32)
+
+    def sdf_fn(c_points: torch.Tensor) -> torch.Tensor:
+        n_points = ((c_points.float() @ w_R_c.T + w_t_c) - centre) / NORM_HALF_SIZE_M
+        coords = n_points.flip(-1).reshape(1, 1, 1, -1, 3)  # grid_sample wants (z, y, x) order
+        values = torch.nn.functional.grid_sample(volume, coords, mode='bilinear',
+                                                 padding_mode='border', align_corners=True)
+        return values.reshape(-1) * NORM_HALF_SIZE_M
+
+    return sdf_fn
