@@ -47,6 +47,20 @@ def register(subparsers) -> None:
     e.add_argument('--threads', type=int, default=2)
     e.set_defaults(func=_eval)
 
+    r = subparsers.add_parser('eval-refine', help='hand and object before/after test-time '
+                              'refinement (EPE, intersection, contact, F-score)')
+    r.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
+    r.add_argument('--split', default='test', help='split to evaluate')
+    r.add_argument('-o', '--out', type=Path, required=True, help='report folder')
+    r.add_argument('--weights', type=Path, help='default: the shipped weights')
+    r.add_argument('--max-samples', type=int, default=100)
+    r.add_argument('--level', type=float, default=1.0, choices=(0.5, 1.0, 1.5),
+                   help='pose noise, multiple of the measured MediaPipe-fit error')
+    r.add_argument('--iterations', type=int, default=20, help='refinement steps')
+    r.add_argument('--seed', type=int, default=0)
+    r.add_argument('--threads', type=int, default=2)
+    r.set_defaults(func=_eval_refine)
+
 
 def _train(args) -> int:
     from ihoi_core.sdf.checkpoint import export_weights
@@ -81,6 +95,21 @@ def _eval(args) -> int:
     evaluate(args.data, args.out, models, args.split or ['test'], conditions, args.max_samples,
              args.seed)
     print(f'report: {args.out / "report.md"}')
+    return 0
+
+
+def _eval_refine(args) -> int:
+    import torch
+
+    from ihoi_core.object_loading import SHIPPED_WEIGHTS
+    from ihoi_core.refine import RefineConfig
+    from ihoi_core.sdf.object_model import SDFObjectModel
+    from ihoi_core.sdf.refine_eval import evaluate_refinement
+    torch.set_num_threads(args.threads)
+    model = SDFObjectModel(args.weights or SHIPPED_WEIGHTS)
+    evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, args.level,
+                        config=RefineConfig(iterations=args.iterations), seed=args.seed)
+    print((args.out / 'refine_report.md').read_text())
     return 0
 
 

@@ -1,0 +1,116 @@
+"""`ihoi eval-refine DATA --split test -o report/`: the hand and object before and after
+test-time refinement (refine.py), under a noisy hand pose.
+
+Per sample: the conditioning pose is the true pose with Gaussian noise at `level` x the measured
+MediaPipe-fit error (noise.py); the 2D keypoints the refinement keeps the hand on are the true
+keypoints plus `keypoint_sigma_px` of pixel noise (MediaPipe's measured error on the renders is
+4-5 px). Reported before and after, means with bootstrap 95% intervals:
+- EPE: mean 3D keypoint error against the true hand, camera frame, mm;
+- intersection volume between the hand and the predicted object, cm^3;
+- contact ratio: share of samples where the hand touches or enters the predicted object
+  (some hand vertex within 2 mm of its surface or inside it);
+- object F@5mm, F@10mm and Chamfer distance.
+Not measured here: the simulation displacement of prior work (no physics engine yet).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ihoi_core.hand_mesh import hand_mesh
+from ihoi_core.refine import RefineConfig, refine_hand
+from ihoi_core.sdf.dataset import Pose
+from ihoi_core.sdf.eval_data import hand_result, load_eval_samples
+from ihoi_core.sdf.evaluate import _noise_model, bootstrap_mean, condition_pose, score_mesh
+from ihoi_core.sdf.object_model import SDFObjectModel
+from ihoi_core.sdf.progress import ProgressBar
+from ihoi_core.types import CameraIntrinsics
+
+CONTACT_MM = 2.0
+
+
+def _contact(hand_c_verts: np.ndarray, sdf_fn) -> bool:
+    with torch.no_grad():
+        d = sdf_fn(torch.as_tensor(hand_c_verts, dtype=torch.float32)).numpy()
+    return bool(d.min() < CONTACT_MM / 1000.0)
+
+
+def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, split: str,
+                        max_samples: int, level: float = 1.0, keypoint_sigma_px: float = 4.0,
+                        config: RefineConfig = RefineConfig(), seed: int = 0) -> dict:
+    samples = load_eval_samples(data_dir, split, max_samples, np.random.default_rng(seed))
+    noise = _noise_model(samples)
+    condition = {0.5: 'noise0.5', 1.0: 'noise1', 1.5: 'noise1.5'}[level]
+    mesh = hand_mesh()
+    rows = []
+    bar = ProgressBar(len(samples))
+    for i, sample in enumerate(samples):
+        h, w = sample.image.shape[:2]
+        K = sample.K
+        intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
+        true_hand = hand_result(sample.true_pose, K)
+        pose = condition_pose(sample, i, condition, noise, seed)
+        hand0 = hand_result(pose, K)
+        rng = np.random.default_rng([seed, i, 11])
+        hand0.keypoints_2d = true_hand.keypoints_2d + rng.normal(0, keypoint_sigma_px, (21, 2))
+        mesh0, _, sdf_fn = model.reconstruct_with_field(sample.image, intr, hand0)
+        if mesh0 is None:
+            bar.update(i + 1)
+            continue
+        start = time.perf_counter()
+        out = refine_hand(mesh, hand0.articulation, hand0.scale, hand0.c_T_w, False,
+                          hand0.keypoints_2d, intr, sdf_fn, config)
+        refine_ms = (time.perf_counter() - start) * 1000.0
+        hand1 = hand_result(Pose(out.articulation.astype(np.float32), hand0.scale, out.c_T_w), K)
+        start = time.perf_counter()
+        mesh1, _, sdf_fn1 = model.reconstruct_with_field(sample.image, intr, hand1)
+        recompute_ms = (time.perf_counter() - start) * 1000.0
+        row = {'sample': i, 'object_id': sample.object_id, 'refine_ms': refine_ms,
+               'recompute_ms': recompute_ms}
+        for tag, hand, obj, fn in (('before', hand0, mesh0, sdf_fn), ('after', hand1, mesh1,
+                                                                      sdf_fn1)):
+            epe = np.linalg.norm(hand.c_keypoints - true_hand.c_keypoints, axis=1).mean() * 1e3
+            scores = score_mesh(obj.c_vertices if obj else None, obj.faces if obj else None,
+                                sample, hand.c_mesh_vertices, hand.mesh_faces,
+                                np.random.default_rng([seed, i, 7]))
+            row[tag] = {'epe_mm': float(epe), **scores,
+                        'contact': float(_contact(hand.c_mesh_vertices, fn)) if fn else 0.0}
+        rows.append(row)
+        bar.update(i + 1, sample.object_id)
+    bar.close()
+    report = summarize_refinement(rows, seed)
+    report.update({'split': split, 'samples': len(samples), 'level': level,
+                   'keypoint_sigma_px': keypoint_sigma_px, 'noise_source': noise.source,
+                   'config': config.__dict__})
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / 'refine_report.json').write_text(json.dumps(report, indent=1))
+    (out_dir / 'refine_report.md').write_text(markdown(report))
+    return report
+
+
+def summarize_refinement(rows: list[dict], seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    metrics = ('epe_mm', 'intersection_cm3', 'contact', 'f5', 'f10', 'chamfer_mm')
+    table = {tag: {m: bootstrap_mean(np.array([r[tag][m] for r in rows], float), rng)
+                   for m in metrics} for tag in ('before', 'after')}
+    return {'evaluated': len(rows), 'table': table,
+            'median_refine_ms': float(np.median([r['refine_ms'] for r in rows])) if rows else None,
+            'median_recompute_ms': (float(np.median([r['recompute_ms'] for r in rows]))
+                                    if rows else None)}
+
+
+def markdown(report: dict) -> str:
+    lines = [f"# Test-time refinement: {report['split']}, {report['evaluated']} samples, "
+             f"pose noise {report['level']}x ({report['noise_source']})", '',
+             '| | EPE mm | IV cm³ | contact ratio | F@5mm | F@10mm | CD mm |', '|---|---|---|---|---|---|---|']
+    for tag in ('before', 'after'):
+        cells = [f'{m:.3f} [{lo:.3f}, {hi:.3f}]' for m, lo, hi in report['table'][tag].values()]
+        lines.append(f'| {tag} | ' + ' | '.join(cells) + ' |')
+    lines += ['', f"Median added time: refinement {report['median_refine_ms']:.0f} ms + "
+              f"object recomputed once {report['median_recompute_ms']:.0f} ms (2 cores, shared).",
+              'Simulation displacement: not measured (no physics engine in the project yet).']
+    return '\n'.join(lines) + '\n'
