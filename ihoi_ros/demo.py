@@ -260,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
     source.add_argument('--bag', default='', help='a rosbag2 of yours instead of the bundled one')
     source.add_argument('--images', nargs='+', default=None, help='or image files, one a frame')
     parser.add_argument('--image-topic', default='', help='with --bag: the image topic')
-    parser.add_argument('--checkpoint', default='', help="object model weights ('' = none)")
+    parser.add_argument('--checkpoint', default='',
+                        help="object model weights ('' = the shipped ones, 'none' = hands only)")
     parser.add_argument('--timeout', type=float, default=60.0,
                         help='seconds to wait for the node to answer one frame')
     args = parser.parse_args(argv)

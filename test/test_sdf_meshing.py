@@ -74,3 +74,15 @@ def test_the_point_budget_caps_queries_and_keeps_the_surface():
     assert uncapped > 100000 and capped <= 20000
     verts, _ = marching_cubes(grid)
     assert np.abs(np.linalg.norm(verts - CENTRE, axis=1) - 0.3).max() < 2.0 / 16
+
+
+def test_small_floating_pieces_are_dropped():
+    from ihoi_core.sdf.meshing import keep_large_components
+    big = lambda p: np.linalg.norm(p, axis=1) - 0.5  # noqa: E731
+    speck = lambda p: np.linalg.norm(p - [0.8, 0.8, 0.8], axis=1) - 0.06  # noqa: E731
+    mesh, status = mesh_sdf(lambda p: np.minimum(big(p), speck(p)).astype(np.float32), 4096)
+    assert status == 'ok'
+    verts, faces = mesh
+    assert np.linalg.norm(verts, axis=1).max() < 0.6  # only the ball is left
+    v2, f2 = keep_large_components(verts, faces)
+    assert len(f2) == len(faces)  # idempotent

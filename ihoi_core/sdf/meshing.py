@@ -140,4 +140,24 @@ def mesh_from_grid(grid: np.ndarray) -> tuple[Mesh | None, str]:
     mesh = marching_cubes(grid)
     if mesh is None or len(mesh[1]) == 0:
         return None, 'empty level set: marching cubes found no surface'
-    return mesh, 'ok'
+    return keep_large_components(*mesh), 'ok'
+
+
+def keep_large_components(verts: np.ndarray, faces: np.ndarray,
+                          min_fraction: float = 0.1) -> Mesh:
+    """Drop the small floating pieces: keep the connected components with at least
+    min_fraction of the largest one's faces (coarse-to-fine leaves specks where a coarse level
+    was interpolated)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
+                       shape=(len(verts), len(verts)))
+    _, labels = connected_components(graph, directed=False)
+    face_labels = labels[faces[:, 0]]
+    sizes = np.bincount(face_labels)
+    keep_faces = sizes[face_labels] >= min_fraction * sizes.max()
+    used = np.unique(faces[keep_faces])
+    remap = np.full(len(verts), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return verts[used], remap[faces[keep_faces]].astype(np.int32)
