@@ -2,13 +2,10 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 from pathlib import Path
 
-# Modules that add their own subcommands with `register(subparsers)`.
-_SUBCOMMAND_MODULES = ('ihoi_core.data.cli', 'ihoi_core.sdf.cli')
 
 
 def _add_camera_args(parser: argparse.ArgumentParser) -> None:
@@ -113,12 +110,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument('--json', default='', help='also write the figures to this JSON file')
     _add_pipeline_args(p)
     p.set_defaults(func=cmd_bench)
-    for module in _SUBCOMMAND_MODULES:
-        try:
-            importlib.import_module(module).register(sub)
-        except ModuleNotFoundError as err:
-            if not module.startswith(err.name or "?"):
-                raise
+    from ihoi_core.data import cli as data_cli  # data generate / preview / bench
+    from ihoi_core.sdf import cli as sdf_cli  # train / eval / eval-refine
+    data_cli.register(sub)
+    sdf_cli.register(sub)
     return parser
 
 

@@ -10,6 +10,7 @@ from ihoi_core.geometry import transform_points
 from ihoi_core.hand_fit import (HandFit, HandFitConfig, fit_hand, posed_keypoints,
                                 reprojection_error)
 from ihoi_core.hand_mesh import hand_mesh, mirror_faces
+from ihoi_core.hand_model import mirror_wrist_points
 from ihoi_core.mediapipe_hands import DetectorConfig, HandDetection, MediaPipeHands
 from ihoi_core.refine import RefineConfig, refine_hand
 from ihoi_core.types import CameraIntrinsics, HandResult, InputError, ObjectModel, PipelineResult
@@ -123,8 +124,7 @@ class Pipeline:
         c_keypoints = posed_keypoints(out.articulation, hand.scale, out.c_T_w, left)
         fit = HandFit(out.articulation, hand.scale, out.c_T_w, c_keypoints,
                       reprojection_error(intrinsics, c_keypoints, hand.keypoints_2d))
-        det = HandDetection(hand.keypoints_2d, np.zeros((21, 3)), hand.handedness, hand.score)
-        return self._hand_result(det, fit)
+        return self._hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit)
 
     def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics) -> HandResult:
         fit = fit_hand(det.keypoints_2d, det.world_keypoints, det.handedness, intrinsics,
@@ -136,18 +136,20 @@ class Pipeline:
             if other_fit.reprojection_error_px < fit.reprojection_error_px:
                 det = HandDetection(det.keypoints_2d, det.world_keypoints, other, 1.0 - det.score)
                 fit = other_fit
-        return self._hand_result(det, fit)
+        return self._hand_result(det.handedness, det.score, det.keypoints_2d, fit)
 
-    def _hand_result(self, det: HandDetection, fit: HandFit) -> HandResult:
+    def _hand_result(self, handedness: str, score: float, keypoints_2d: np.ndarray,
+                     fit: HandFit) -> HandResult:
+        """The HandResult of a fit: the posed mesh in the camera frame, mirrored for a left hand."""
         w_vertices = self.mesh.pose_np(fit.articulation, fit.scale)
         faces = self.mesh.faces
-        if det.handedness == 'left':
+        if handedness == 'left':
             # c_T_w of a left hand maps its mirrored wrist frame; mirror the model's mesh into it.
-            w_vertices = w_vertices * np.array([1.0, 1.0, -1.0], np.float32)
+            w_vertices = mirror_wrist_points(w_vertices)
             faces = mirror_faces(faces)
         c_vertices = transform_points(fit.c_T_w, w_vertices).astype(np.float32)
-        return HandResult(det.handedness, det.score, fit.articulation, fit.scale, fit.c_T_w,
-                          det.keypoints_2d, fit.c_keypoints, fit.reprojection_error_px,
+        return HandResult(handedness, score, fit.articulation, fit.scale, fit.c_T_w,
+                          keypoints_2d, fit.c_keypoints, fit.reprojection_error_px,
                           c_vertices, faces)
 
     def close(self) -> None:
