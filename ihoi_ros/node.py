@@ -18,7 +18,7 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.validate_topic_name import validate_topic_name
@@ -328,16 +328,21 @@ def build_pipeline(settings: NodeSettings):
 
 def main(args=None) -> int:
     rclpy.init(args=args)
+    # The executor exists before the node says it is listening: a Ctrl-C that arrives while
+    # rclpy.spin() would still be building one left a traceback from the half-built executor.
+    executor = SingleThreadedExecutor()
     node = None
     try:
         node = IhoiNode()
-        rclpy.spin(node)
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except StartupError as error:
         rclpy.logging.get_logger('ihoi_node').error(str(error))
         return 1
     finally:
+        executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
