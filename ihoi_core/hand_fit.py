@@ -106,12 +106,9 @@ def posed_keypoints(articulation: np.ndarray, scale: float, c_T_w: np.ndarray,
 
 def reprojection_error(intr: CameraIntrinsics, c_keypoints: np.ndarray, uv: np.ndarray) -> float:
     """Mean pixel distance between projected keypoints (21, 3) and detected ones (21, 2)."""
-    return float(np.linalg.norm(_project(intr, c_keypoints) - uv, axis=1).mean())
+    return float(np.linalg.norm(intr.project(c_keypoints) - uv, axis=1).mean())
 
 
-def _project(intr: CameraIntrinsics, c_points: np.ndarray) -> np.ndarray:
-    z = np.maximum(c_points[:, 2], 1e-6)
-    return np.stack([intr.fx * c_points[:, 0] / z + intr.cx, intr.fy * c_points[:, 1] / z + intr.cy], 1)
 
 
 def _solve_translation(intr: CameraIntrinsics, c_offsets: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -37,6 +37,12 @@ class CameraIntrinsics:
     def K(self) -> np.ndarray:  # noqa: N802 (the usual name)
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    def project(self, c_points: np.ndarray) -> np.ndarray:
+        """(N, 3) camera-frame points -> (N, 2) pixels (depth clamped at 1 micrometre)."""
+        z = np.maximum(c_points[:, 2], 1e-6)
+        return np.stack([self.fx * c_points[:, 0] / z + self.cx,
+                         self.fy * c_points[:, 1] / z + self.cy], 1)
+
     def validate(self) -> None:
         values = (self.fx, self.fy, self.cx, self.cy)
         if not all(np.isfinite(v) for v in values):

@@ -160,10 +160,8 @@ def look_at(w_eye: np.ndarray, w_target: np.ndarray, w_down: np.ndarray) -> np.n
 
 
 def project(intr: CameraIntrinsics, c_points: np.ndarray) -> np.ndarray:
-    """(N, 3) camera-frame points -> (N, 2) pixels."""
-    z = np.maximum(c_points[:, 2], 1e-6)
-    return np.stack([intr.fx * c_points[:, 0] / z + intr.cx,
-                     intr.fy * c_points[:, 1] / z + intr.cy], 1)
+    """(N, 3) camera-frame points -> (N, 2) pixels (CameraIntrinsics.project)."""
+    return intr.project(c_points)
 
 
 def _rotate_about(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
