@@ -101,9 +101,12 @@ class Pipeline:
                 refined = self._refine(result.hand, sdf_fn, intrinsics)
                 result.hands[result.hands.index(result.hand)] = refined
                 result.hand = refined
-                # As the paper: the SDF was fixed while refining; recompute it once.
-                result.object_mesh, result.object_status = self.object_model.reconstruct(
-                    image_rgb, intrinsics, refined)
+                # As the paper: the SDF was fixed while refining; recompute it once (near the
+                # first surface only, which is what a refined hand can move).
+                mesh, status, _ = self.object_model.reconstruct_with_field(
+                    image_rgb, intrinsics, refined, previous=sdf_fn)
+                if mesh is not None:  # else keep the first mesh rather than lose it
+                    result.object_mesh, result.object_status = mesh, status
                 timings['refine'] = _ms_since(start)
         timings['total'] = sum(timings.values())
         return result

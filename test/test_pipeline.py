@@ -42,7 +42,7 @@ class _Sphere:
         self.calls.append(hand.articulation.copy())
         return ObjectMesh(hand.c_keypoints[:3].astype(np.float32), np.array([[0, 1, 2]])), 'ok'
 
-    def reconstruct_with_field(self, image_rgb, intrinsics, hand):
+    def reconstruct_with_field(self, image_rgb, intrinsics, hand, previous=None):
         import torch
         if self.c_centre is None:
             self.c_centre = torch.tensor(hand.c_T_w[:3, :3] @ [0.075, 0.0, -0.06]

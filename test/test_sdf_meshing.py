@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from ihoi_core.sdf.meshing import dense_grid, marching_cubes, mesh_sdf, sparse_grid
+from ihoi_core.sdf.meshing import (dense_grid, marching_cubes, mesh_sdf, sparse_grid,
+                                  update_grid)
 
 CENTRE = np.array([0.1, -0.05, 0.07])
 
@@ -86,3 +87,15 @@ def test_small_floating_pieces_are_dropped():
     assert np.linalg.norm(verts, axis=1).max() < 0.6  # only the ball is left
     v2, f2 = keep_large_components(verts, faces)
     assert len(f2) == len(faces)  # idempotent
+
+
+def test_update_grid_follows_a_surface_that_moved_a_little():
+    before, _ = sparse_grid(sphere(0.37), 4096, 9, 3, 0.5)
+    moved = sphere(0.39)  # the surface moves by 0.02, under a voxel (0.031)
+    after, queried = update_grid(moved, before, band=0.06, chunk_size=4096)
+    full, full_queried = sparse_grid(moved, 4096, 9, 3, 0.5)
+    assert queried < 0.5 * full_queried
+    verts, _ = marching_cubes(after)
+    r = np.linalg.norm(verts - CENTRE, axis=1)
+    assert np.abs(r - 0.39).max() < 2.0 / 64
+    assert len(marching_cubes(after)[1]) == len(marching_cubes(full)[1])

@@ -109,3 +109,15 @@ def test_left_hand_view_is_the_mirrored_right_hand():
     np.testing.assert_array_equal(image, IMAGE)
     np.testing.assert_allclose(K, INTR.K)
     np.testing.assert_allclose(pose.c_T_w, right.c_T_w, atol=1e-12)
+
+
+@pytest.mark.parametrize('handedness', ['right', 'left'])
+def test_recompute_after_refinement_reuses_the_first_field(handedness):
+    model = SphereModel(model=HandObjectSDF(SMALL))
+    hand = _hand(handedness)
+    first, status, field = model.reconstruct_with_field(IMAGE, INTR, hand)
+    assert status == 'ok' and field.grid.shape == (65, 65, 65)
+    again, status, _ = model.reconstruct_with_field(IMAGE, INTR, hand, previous=field)
+    assert status == 'ok'  # the same field near the same surface: the same mesh
+    np.testing.assert_allclose(again.c_vertices, first.c_vertices, atol=1e-6)
+    np.testing.assert_array_equal(again.faces, first.faces)

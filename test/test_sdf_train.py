@@ -1,5 +1,6 @@
 """The training loop on a tiny fake dataset: checkpoints, resuming, learning; the dataset's
 hand-frame bookkeeping; the evaluation harness end to end."""
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -97,3 +98,40 @@ def test_evaluation_writes_the_report(fake_data, tmp_path):
     assert 0.0 <= res['true']['ours']['no_mesh_rate'] <= 1.0
     for name in ('report.json', 'report.md', 'robustness.png', 'contact_sheet_test.png'):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_evaluation_in_worker_processes_gives_the_same_records(fake_data):
+    from ihoi_core.sdf.eval_data import load_eval_samples
+    from ihoi_core.sdf.evaluate import _noise_model, evaluate_split
+    from ihoi_core.sdf.network import HandObjectSDF
+    from ihoi_core.sdf.object_model import SDFObjectModel
+    torch.manual_seed(0)
+    models = {'ours': SDFObjectModel(model=HandObjectSDF(SMALL))}
+    samples = load_eval_samples(fake_data, 'test', 2, np.random.default_rng(0))
+    noise = _noise_model(samples)
+    alone, _ = evaluate_split(samples, models, ['true', 'noise1'], noise, 0)
+    pooled, _ = evaluate_split(samples, models, ['true', 'noise1'], noise, 0, workers=2)
+    def strip(records):  # as JSON text, so that NaN equals NaN
+        return json.dumps([{k: v for k, v in r.items() if k != 'ms'} for r in records])
+    assert len(alone) == 2 * 2 * 2 and strip(alone) == strip(pooled)
+
+
+def test_refinement_evaluation_writes_the_table_and_the_picture(fake_data, tmp_path):
+    from ihoi_core.refine import RefineConfig
+    from ihoi_core.sdf.network import HandObjectSDF
+    from ihoi_core.sdf.object_model import SDFObjectModel
+    from ihoi_core.sdf.refine_eval import evaluate_refinement
+
+    class Ball(SDFObjectModel):  # a ball under the palm instead of the network's field
+        def sdf_function(self, encoded):
+            return lambda p: (np.linalg.norm(p - np.array([0.2, 0.0, -0.3]), axis=1)
+                              - 0.35).astype(np.float32)
+
+    report = evaluate_refinement(fake_data, tmp_path, Ball(model=HandObjectSDF(SMALL)), 'test',
+                                 2, 1.0, config=RefineConfig(iterations=3))
+    assert report['evaluated'] == 2
+    for tag in ('before', 'after'):
+        assert np.isfinite(report['table'][tag]['epe_mm'][0])
+        assert np.isfinite(report['sim_median_mm'][tag])  # pybullet ran
+    assert 'sim. displacement' in (tmp_path / 'refine_report.md').read_text()
+    assert (tmp_path / 'refine_before_after.png').stat().st_size > 0

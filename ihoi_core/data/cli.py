@@ -34,6 +34,11 @@ def register(subparsers) -> None:
     gen.add_argument('--heldout-families', default='cone',
                      help='comma-separated families for the heldout_family split, of '
                      + ','.join(FAMILIES))
+    for split in ('val', 'test', 'heldout'):
+        gen.add_argument(f'--{split}-fraction', type=float, default=0.05,
+                         help=f'share of samples in the {split} split (default 0.05; e.g. '
+                         '--val-fraction 0 --test-fraction 1 --heldout-fraction 0 for an '
+                         'evaluation-only set)')
     gen.add_argument('--image-size', type=int, default=256, help='square image side, pixels')
     gen.add_argument('--points', type=int, default=4096, help='SDF query points per sample')
     gen.add_argument('--no-mediapipe', action='store_true',
@@ -75,7 +80,11 @@ def _generate(args) -> int:
         procedural = 0.0 if args.objects else 1.0
     plan = PlanConfig(n=args.n, seed=args.seed, shard_size=args.shard_size,
                       grasps_per_object=args.grasps_per_object, heldout_families=heldout,
-                      procedural_fraction=procedural)
+                      procedural_fraction=procedural, val_fraction=args.val_fraction,
+                      test_fraction=args.test_fraction, heldout_fraction=args.heldout_fraction)
+    if min(plan.val_fraction, plan.test_fraction, plan.heldout_fraction) < 0 or \
+            plan.val_fraction + plan.test_fraction + plan.heldout_fraction > 1:
+        raise SystemExit('split fractions must be >= 0 and sum to at most 1')
     sample = SampleConfig(run_mediapipe=not args.no_mediapipe)
     sample = replace(sample, scene=replace(sample.scene, width=args.image_size,
                                            height=args.image_size),

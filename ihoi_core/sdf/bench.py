@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ihoi_core.sdf.config import DecoderConfig, ModelConfig, TrainConfig
+from ihoi_core.sdf.config import (DecoderConfig, InferenceConfig, ModelConfig, TrainConfig,
+                                  replace_fields)
 from ihoi_core.sdf.losses import Batch, sdf_losses
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF
 
@@ -74,19 +75,22 @@ def query_time(model_cfg: ModelConfig, points: int = 16384, repeats: int = 5
 
 
 def object_latency(weights: Path | None, data: Path, split: str, samples: int,
-                   check_dense: bool = False) -> dict:
-    """Per-image object-stage timings (ms) and queried points on a split's first samples, with
-    the true hand pose; weights None = random weights (the level set is then arbitrary).
+                   check_dense: bool = False, inference: InferenceConfig = InferenceConfig()
+                   ) -> dict:
+    """Per-image object-stage timings (ms), queried points and F5 (against the true surface) on
+    a split's first samples, with the true hand pose; weights None = random weights (the level
+    set is then arbitrary).
     check_dense also meshes a dense 65^3 grid and reports the share of its surface farther than
     one voxel from the coarse-to-fine surface (what the band missed)."""
     from scipy.spatial import cKDTree
 
     from ihoi_core.sdf.eval_data import hand_result, load_eval_samples
     from ihoi_core.sdf.meshing import dense_grid, marching_cubes, sparse_grid
+    from ihoi_core.sdf.metrics import point_metrics, sample_surface
     from ihoi_core.sdf.object_model import SDFObjectModel
     from ihoi_core.types import CameraIntrinsics
-    om = (SDFObjectModel(weights) if weights else
-          SDFObjectModel(model=HandObjectSDF(ModelConfig())))
+    om = (SDFObjectModel(weights, inference) if weights else
+          SDFObjectModel(config=inference, model=HandObjectSDF(ModelConfig())))
     cfg = om.config
     om.warm_up()
     rows = []
@@ -105,11 +109,16 @@ def object_latency(weights: Path | None, data: Path, split: str, samples: int,
             t2 = time.perf_counter()
             mesh = marching_cubes(grid)
             t3 = time.perf_counter()
-            om.reconstruct(s.image, intr, hand)
+            result, _ = om.reconstruct(s.image, intr, hand)
             t4 = time.perf_counter()
+        f5 = 0.0
+        if result is not None:
+            rng = np.random.default_rng(0)
+            f5 = point_metrics(sample_surface(result.c_vertices.astype(np.float64),
+                                              result.faces, 10000, rng), s.c_surface)['f5']
         row = {'encode': (t1 - t0) * 1e3, 'query': (t2 - t1) * 1e3,
                'marching_cubes': (t3 - t2) * 1e3, 'reconstruct': (t4 - t3) * 1e3,
-               'points': queried}
+               'points': queried, 'f5': f5}
         if check_dense:
             dense = marching_cubes(dense_grid(om.sdf_function(encoded), 65, cfg.chunk_size))
             missed = 0.0
@@ -121,7 +130,7 @@ def object_latency(weights: Path | None, data: Path, split: str, samples: int,
         rows.append(row)
     return {k: float(np.median([r[k] for r in rows])) for k in rows[0]} | {
         'reconstruct_p90': float(np.percentile([r['reconstruct'] for r in rows], 90)),
-        'samples': len(rows)}
+        'f5_mean': float(np.mean([r['f5'] for r in rows])), 'samples': len(rows)}
 
 
 CANDIDATES = {
@@ -145,6 +154,8 @@ def main(argv=None) -> None:
     parser.add_argument('--samples', type=int, default=20, help='latency: images')
     parser.add_argument('--check-dense', action='store_true',
                         help='latency: compare with dense 65^3 marching cubes (slow)')
+    parser.add_argument('--band-factor', type=float, help='latency: InferenceConfig.band_factor')
+    parser.add_argument('--max-points', type=int, help='latency: InferenceConfig.max_points')
     parser.add_argument('--candidates', nargs='*', default=list(CANDIDATES))
     parser.add_argument('--threads', type=int, default=2)
     parser.add_argument('--iterations', type=int, default=20)
@@ -154,11 +165,14 @@ def main(argv=None) -> None:
     if args.what == 'latency':
         if args.data is None:
             parser.error('latency needs --data')
-        r = object_latency(args.weights, args.data, args.split, args.samples, args.check_dense)
+        inference = replace_fields(InferenceConfig(), band_factor=args.band_factor,
+                                   max_points=args.max_points)
+        r = object_latency(args.weights, args.data, args.split, args.samples, args.check_dense,
+                           inference)
         print(f"object stage, median of {r['samples']} images: {r['reconstruct']:.0f} ms "
               f"(p90 {r['reconstruct_p90']:.0f}); encode {r['encode']:.0f} ms, "
               f"{r['points']:.0f} points queried in {r['query']:.0f} ms, marching cubes "
-              f"{r['marching_cubes']:.0f} ms")
+              f"{r['marching_cubes']:.0f} ms; F5 (true pose) {r['f5_mean']:.3f}")
         if 'missed_vs_dense' in r:
             print(f"share of the dense surface more than a voxel from the coarse-to-fine one "
                   f"(median): {r['missed_vs_dense']:.1%}")

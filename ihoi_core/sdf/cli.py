@@ -44,7 +44,9 @@ def register(subparsers) -> None:
     e.add_argument('--conditions', nargs='*', help='subset of true noise0.5 noise1 noise1.5 '
                    'mediapipe (default: all)')
     e.add_argument('--seed', type=int, default=0)
-    e.add_argument('--threads', type=int, default=2)
+    e.add_argument('--threads', type=int, default=2, help='torch threads (with --workers 1)')
+    e.add_argument('--workers', type=int, default=1,
+                   help='processes scoring samples in parallel, one torch thread each')
     e.set_defaults(func=_eval)
 
     r = subparsers.add_parser('eval-refine', help='hand and object before/after test-time '
@@ -56,7 +58,11 @@ def register(subparsers) -> None:
     r.add_argument('--max-samples', type=int, default=100)
     r.add_argument('--level', type=float, default=1.0, choices=(0.5, 1.0, 1.5),
                    help='pose noise, multiple of the measured MediaPipe-fit error')
-    r.add_argument('--iterations', type=int, default=20, help='refinement steps')
+    r.add_argument('--iterations', type=int, help='refinement steps (default: RefineConfig)')
+    r.add_argument('--max-points', type=int,
+                   help='hand surface points per step (default: RefineConfig)')
+    r.add_argument('--no-simulation', action='store_true',
+                   help='skip the pybullet simulation displacement (faster)')
     r.add_argument('--seed', type=int, default=0)
     r.add_argument('--threads', type=int, default=2)
     r.set_defaults(func=_eval_refine)
@@ -93,7 +99,7 @@ def _eval(args) -> int:
     if unknown:
         raise SystemExit(f'unknown conditions {sorted(unknown)}; choose from {CONDITIONS}')
     evaluate(args.data, args.out, models, args.split or ['test'], conditions, args.max_samples,
-             args.seed)
+             args.seed, workers=args.workers)
     print(f'report: {args.out / "report.md"}')
     return 0
 
@@ -107,8 +113,10 @@ def _eval_refine(args) -> int:
     from ihoi_core.sdf.refine_eval import evaluate_refinement
     torch.set_num_threads(args.threads)
     model = SDFObjectModel(args.weights or SHIPPED_WEIGHTS)
+    config = replace_fields(RefineConfig(), iterations=args.iterations,
+                            max_points=args.max_points)
     evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, args.level,
-                        config=RefineConfig(iterations=args.iterations), seed=args.seed)
+                        config=config, seed=args.seed, simulate=not args.no_simulation)
     print((args.out / 'refine_report.md').read_text())
     return 0
 

@@ -103,8 +103,17 @@ class InferenceConfig:
 
     coarse_resolution: int = 9  # grid points per axis of the first, dense level
     levels: int = 3  # refinements, each halving the spacing: 9 -> 17 -> 33 -> 65 points per axis
-    band_factor: float = 0.5  # refine cells whose corner |sdf| < band_factor x cell diagonal
-    # (0.5 is exact for a true SDF: a surface point is within half a diagonal of some corner)
+    # Refine cells whose smallest corner |sdf| <= band_factor x cell diagonal. 0.5 is exact for a
+    # true SDF (a surface point is within half a diagonal of some corner), but the trained field
+    # is small over wide regions and 0.5 spent the max_points cap before the finest level. On 32
+    # test images (shipped weights, true pose): 0.5 -> 27.6k points, F5 0.306; 0.1 -> 21.5k
+    # points, F5 0.309; 0.05 -> 11.9k points, F5 0.290; a dense 65^3 grid gives the same F5 as
+    # 0.1 (0.325 vs 0.326 on 16 images). `python -m ihoi_core.sdf.bench latency --data D
+    # --samples 32 --band-factor X` prints the points, the time and F5 of a setting.
+    band_factor: float = 0.1
+    # After test-time refinement the field is recomputed only where the first one was within this
+    # distance of its zero level (normalized units; 0.06 x 0.12 m = 7 mm): see meshing.update_grid.
+    recompute_band: float = 0.06
     max_points: int = 40000  # cap on queried points per image (bounds latency, see meshing.py)
     chunk_size: int = 4096  # query points per network call (larger chunks spill the caches)
 

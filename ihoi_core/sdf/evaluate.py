@@ -77,46 +77,84 @@ def bootstrap_ratio(a: np.ndarray, b: np.ndarray, rng: np.random.Generator,
             float(np.percentile(ratios, 97.5)))
 
 
+def score_sample(index: int, sample: EvalSample, models: dict[str, SDFObjectModel],
+                 conditions: list[str], noise: PoseNoise, seed: int,
+                 keep_meshes: bool) -> tuple[list[dict], list[dict]]:
+    """The records of one sample under every condition and method, and its meshes if
+    keep_meshes. Depends only on (seed, index), not on the order samples are scored in."""
+    records, meshes = [], []
+    h, w = sample.image.shape[:2]
+    K = sample.K
+    intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
+    for condition in conditions:
+        pose = condition_pose(sample, index, condition, noise, seed)
+        if pose is None:
+            continue
+        hand = hand_result(pose, K)
+        rng = np.random.default_rng([seed, index, 7])
+        for method in list(models) + [BASELINE]:
+            start = time.perf_counter()
+            if method == BASELINE:
+                c_verts, faces = primitive_mesh(pose)
+                status = 'ok'
+            else:
+                mesh, status = models[method].reconstruct(sample.image, intr, hand)
+                c_verts, faces = (mesh.c_vertices, mesh.faces) if mesh else (None, None)
+            ms = (time.perf_counter() - start) * 1000.0
+            scores = score_mesh(c_verts, faces, sample, hand.c_mesh_vertices, hand.mesh_faces,
+                                rng)
+            records.append({'sample': index, 'object_id': sample.object_id,
+                            'family': sample.family, 'condition': condition, 'method': method,
+                            'status': status, 'ms': ms, **scores})
+            if keep_meshes:
+                meshes.append({'sample': index, 'condition': condition, 'method': method,
+                               'c_vertices': c_verts, 'faces': faces, 'hand': hand})
+    return records, meshes
+
+
+_WORKER_MODELS: dict[str, SDFObjectModel] = {}
+
+
+def _init_worker(models: dict[str, SDFObjectModel]) -> None:
+    import torch
+    torch.set_num_threads(1)  # one process per core
+    _WORKER_MODELS.update(models)
+
+
+def _score_in_worker(index, sample, conditions, noise, seed, keep_meshes):
+    return index, score_sample(index, sample, _WORKER_MODELS, conditions, noise, seed,
+                               keep_meshes)
+
+
 def evaluate_split(samples: list[EvalSample], models: dict[str, SDFObjectModel],
                    conditions: list[str], noise: PoseNoise, seed: int,
-                   keep_meshes: int = 0) -> tuple[list[dict], list[dict]]:
+                   keep_meshes: int = 0, workers: int = 1) -> tuple[list[dict], list[dict]]:
     """Per-sample records {'sample', 'condition', 'method', metrics..., 'ms'} and, for the first
-    keep_meshes samples, their meshes for the contact sheet."""
-    records, meshes = [], []
-    total = len(samples) * len(conditions)
-    bar = ProgressBar(total)
-    done = 0
-    for i, sample in enumerate(samples):
-        h, w = sample.image.shape[:2]
-        K = sample.K
-        intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
-        for condition in conditions:
-            done += 1
-            pose = condition_pose(sample, i, condition, noise, seed)
-            if pose is None:
-                continue
-            hand = hand_result(pose, K)
-            rng = np.random.default_rng([seed, i, 7])
-            for method in list(models) + [BASELINE]:
-                start = time.perf_counter()
-                if method == BASELINE:
-                    c_verts, faces = primitive_mesh(pose)
-                    status = 'ok'
-                else:
-                    mesh, status = models[method].reconstruct(sample.image, intr, hand)
-                    c_verts, faces = (mesh.c_vertices, mesh.faces) if mesh else (None, None)
-                ms = (time.perf_counter() - start) * 1000.0
-                scores = score_mesh(c_verts, faces, sample, hand.c_mesh_vertices,
-                                    hand.mesh_faces, rng)
-                records.append({'sample': i, 'object_id': sample.object_id,
-                                'family': sample.family, 'condition': condition,
-                                'method': method, 'status': status, 'ms': ms, **scores})
-                if i < keep_meshes:
-                    meshes.append({'sample': i, 'condition': condition, 'method': method,
-                                   'c_vertices': c_verts, 'faces': faces, 'hand': hand})
-            bar.update(done, f'{sample.object_id} {condition}')
-    bar.update(done, force=True)
+    keep_meshes samples, their meshes for the contact sheet. workers > 1 scores the samples in
+    that many processes (one torch thread each); the records are the same, in the same order
+    ('ms' aside: the timings then come from single-threaded processes)."""
+    results: dict[int, tuple[list[dict], list[dict]]] = {}
+    bar = ProgressBar(len(samples))
+    if workers <= 1:
+        for i, sample in enumerate(samples):
+            results[i] = score_sample(i, sample, models, conditions, noise, seed,
+                                      i < keep_meshes)
+            bar.update(len(results), sample.object_id)
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        with ProcessPoolExecutor(workers, multiprocessing.get_context('spawn'),
+                                 initializer=_init_worker, initargs=(models,)) as pool:
+            futures = [pool.submit(_score_in_worker, i, sample, conditions, noise, seed,
+                                   i < keep_meshes) for i, sample in enumerate(samples)]
+            for future in as_completed(futures):
+                i, result = future.result()
+                results[i] = result
+                bar.update(len(results), samples[i].object_id)
+    bar.update(len(results), force=True)
     bar.close()
+    records = [r for i in sorted(results) for r in results[i][0]]
+    meshes = [m for i in sorted(results) for m in results[i][1]]
     return records, meshes
 
 
@@ -153,7 +191,7 @@ def summarize(records: list[dict], seed: int) -> dict:
 
 def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], splits: list[str],
              conditions: list[str], max_samples: int, seed: int = 0,
-             contact_sheet_samples: int = 6, log=print) -> dict:
+             contact_sheet_samples: int = 6, log=print, workers: int = 1) -> dict:
     """Run every split and condition, write report.json, report.md, robustness.png and the
     contact sheets into out_dir; returns the report."""
     from ihoi_core.sdf.report import (write_contact_sheet, write_markdown,
@@ -171,7 +209,7 @@ def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], s
         log(f'{split}: {len(samples)} samples of {len({s.object_id for s in samples})} objects; '
             f'pose noise {noise.source}')
         records, meshes = evaluate_split(samples, models, conditions, noise, seed,
-                                         contact_sheet_samples)
+                                         contact_sheet_samples, workers)
         report['splits'][split] = {
             'num_samples': len(samples), 'num_objects': len({s.object_id for s in samples}),
             'num_families': len({s.family for s in samples}), 'noise_model': asdict(noise),

@@ -55,13 +55,13 @@ def _active_cells(grid: np.ndarray, band: float, max_cells: int | None) -> np.nd
     """(r-1,)*3 bool: cells with a sign change or a corner within band of the zero level; at most
     max_cells of them, those nearest the zero level first."""
     scores = _cell_scores(grid)
-    active = scores < band
+    active = scores <= band
     if max_cells is not None and active.sum() > max_cells:
         flat = scores.ravel()
         keep = np.argpartition(flat, max_cells)[:max_cells] if max_cells > 0 else []
         active = np.zeros(flat.shape, bool)
         active[keep] = True
-        active = active.reshape(scores.shape) & (scores < band)
+        active = active.reshape(scores.shape) & (scores <= band)
     return active
 
 
@@ -103,6 +103,21 @@ def sparse_grid(sdf_fn: SDFFunction, chunk_size: int, coarse_resolution: int = 9
             queried += len(ids)
         grid = fine
     return grid, queried
+
+
+def update_grid(sdf_fn: SDFFunction, grid: np.ndarray, band: float,
+                chunk_size: int) -> tuple[np.ndarray, int]:
+    """A grid from sparse_grid re-evaluated with a new sdf_fn at the points where the old values
+    were within `band` (normalized units) of the zero level; elsewhere the old values stay.
+    For a field that changed a little (the same image and a refined hand) this finds the new
+    level set wherever it moved less than about `band`, at a fraction of sparse_grid's queries.
+    Returns the new grid and the number of points queried."""
+    near = np.abs(grid) <= band
+    ids = np.argwhere(near)
+    out = grid.copy()
+    if len(ids):
+        out[near] = _evaluate(sdf_fn, grid_axis(grid.shape[0])[ids], chunk_size)
+    return out, len(ids)
 
 
 def marching_cubes(grid: np.ndarray) -> Mesh | None:

@@ -21,7 +21,7 @@ from ihoi_core.object_loading import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.dataset import Pose, hand_crop
-from ihoi_core.sdf.meshing import mesh_from_grid, sparse_grid
+from ihoi_core.sdf.meshing import mesh_from_grid, sparse_grid, update_grid
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF, ImageFeatures
 from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh
 
@@ -38,20 +38,36 @@ class EncodedHand:
     mirrored: bool  # True for a left hand
 
 
-def right_hand_view(image_rgb: np.ndarray, K: np.ndarray, hand: HandResult
-                    ) -> tuple[np.ndarray, np.ndarray, Pose, bool]:
-    """The image, intrinsics and pose in which the hand is a right hand (see module doc)."""
+def right_hand_pose(hand: HandResult) -> tuple[Pose, bool]:
+    """The hand's pose in the view where it is a right hand (see module doc), and whether that
+    view is mirrored (a left hand)."""
     pose = Pose(np.asarray(hand.articulation, np.float32), float(hand.scale),
                 np.asarray(hand.c_T_w, np.float64))
     if hand.handedness != 'left':
+        return pose, False
+    c_T_w = np.eye(4)
+    c_T_w[:3, :3] = _MIRROR_CAMERA @ pose.c_T_w[:3, :3] @ _MIRROR_WRIST
+    c_T_w[:3, 3] = _MIRROR_CAMERA @ pose.c_T_w[:3, 3]
+    return Pose(pose.articulation, pose.scale, c_T_w), True
+
+
+def right_hand_view(image_rgb: np.ndarray, K: np.ndarray, hand: HandResult
+                    ) -> tuple[np.ndarray, np.ndarray, Pose, bool]:
+    """The image, intrinsics and pose in which the hand is a right hand (see module doc)."""
+    pose, mirrored = right_hand_pose(hand)
+    if not mirrored:
         return image_rgb, np.asarray(K, np.float64), pose, False
     flipped = np.ascontiguousarray(image_rgb[:, ::-1])
     K_flip = np.array(K, np.float64, copy=True)
     K_flip[0, 2] = image_rgb.shape[1] - K_flip[0, 2]
-    c_T_w = np.eye(4)
-    c_T_w[:3, :3] = _MIRROR_CAMERA @ pose.c_T_w[:3, :3] @ _MIRROR_WRIST
-    c_T_w[:3, 3] = _MIRROR_CAMERA @ pose.c_T_w[:3, 3]
-    return flipped, K_flip, Pose(pose.articulation, pose.scale, c_T_w), True
+    return flipped, K_flip, pose, True
+
+
+def hand_condition(pose: Pose) -> HandCondition:
+    """The network's conditioning tensors (batch of one) for a right-hand-view pose."""
+    return HandCondition(torch.tensor(pose.articulation[None], dtype=torch.float32),
+                         torch.tensor([pose.scale], dtype=torch.float32),
+                         torch.tensor(pose.c_T_w[None], dtype=torch.float32))
 
 
 class SDFObjectModel:
@@ -86,10 +102,7 @@ class SDFObjectModel:
         image_t = torch.from_numpy(crop).permute(2, 0, 1)[None].float() / 255.0
         with torch.no_grad():
             features = self.model.encode(image_t, torch.tensor(crop_K[None], dtype=torch.float32))
-        condition = HandCondition(torch.tensor(pose.articulation[None], dtype=torch.float32),
-                                  torch.tensor([pose.scale], dtype=torch.float32),
-                                  torch.tensor(pose.c_T_w[None], dtype=torch.float32))
-        return EncodedHand(features, condition, mirrored)
+        return EncodedHand(features, hand_condition(pose), mirrored)
 
     def sdf_function(self, encoded: EncodedHand):
         """A numpy callable (N, 3) normalized points -> (N,) SDF, normalized units."""
@@ -106,14 +119,27 @@ class SDFObjectModel:
         return mesh, status
 
     def reconstruct_with_field(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
-                               hand: HandResult):
-        """Like reconstruct, plus the predicted field as a fixed camera-frame SDF: a torch
-        callable (N, 3) camera-frame metres -> (N,) metres, differentiable in the points
-        (trilinear on the meshing grid), for test-time refinement. None when there is no mesh."""
-        encoded = self.encode(image_rgb, intrinsics, hand)
+                               hand: HandResult, previous: 'FixedField | None' = None):
+        """Like reconstruct, plus the predicted field as a FixedField: a torch callable (N, 3)
+        camera-frame metres -> (N,) metres, differentiable in the points (trilinear on the
+        meshing grid), for test-time refinement. None when there is no mesh.
+
+        previous: the FixedField of an earlier call on the same image with the same hand before
+        test-time refinement: its image features are reused with the new hand, and the field is
+        re-evaluated only near its surface (update_grid)."""
         cfg = self.config
-        grid, _ = sparse_grid(self.sdf_function(encoded), cfg.chunk_size, cfg.coarse_resolution,
-                              cfg.levels, cfg.band_factor, cfg.max_points)
+        if previous is None:
+            encoded = self.encode(image_rgb, intrinsics, hand)
+            grid, _ = sparse_grid(self.sdf_function(encoded), cfg.chunk_size,
+                                  cfg.coarse_resolution, cfg.levels, cfg.band_factor,
+                                  cfg.max_points)
+        else:
+            pose, mirrored = right_hand_pose(hand)
+            if mirrored != previous.encoded.mirrored:
+                raise ValueError('previous field is of the other hand')
+            encoded = EncodedHand(previous.encoded.features, hand_condition(pose), mirrored)
+            grid, _ = update_grid(self.sdf_function(encoded), previous.grid, cfg.recompute_band,
+                                  cfg.chunk_size)
         mesh, status = mesh_from_grid(grid)
         if mesh is None:
             return None, status, None
@@ -127,7 +153,21 @@ class SDFObjectModel:
         if not np.isfinite(c_verts).all():
             return None, 'non-finite mesh vertices (bad hand transform?)', None
         mesh = ObjectMesh(c_verts.astype(np.float32), np.ascontiguousarray(faces, np.int32))
-        return mesh, 'ok', _camera_sdf(grid, c_T_w, encoded.mirrored)
+        return mesh, 'ok', FixedField(grid, c_T_w, encoded)
+
+
+class FixedField:
+    """The predicted SDF frozen on its meshing grid (normalized frame, indexed [x, y, z]),
+    evaluated at camera-frame points: SDF (metres) = field(c_points (N, 3) metres). Keeps the
+    image encoding it came from, for the recompute after refinement."""
+
+    def __init__(self, grid: np.ndarray, c_T_w: np.ndarray, encoded: EncodedHand):
+        self.grid = grid
+        self.encoded = encoded
+        self._sdf = _camera_sdf(grid, c_T_w, encoded.mirrored)
+
+    def __call__(self, c_points: torch.Tensor) -> torch.Tensor:
+        return self._sdf(c_points)
 
 
 def _camera_sdf(grid: np.ndarray, c_T_w: np.ndarray, mirrored: bool):

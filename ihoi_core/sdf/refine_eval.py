@@ -9,8 +9,11 @@ keypoints plus `keypoint_sigma_px` of pixel noise (MediaPipe's measured error on
 - intersection volume between the hand and the predicted object, cm^3;
 - contact ratio: share of samples where the hand touches or enters the predicted object
   (some hand vertex within 2 mm of its surface or inside it);
-- object F@5mm, F@10mm and Chamfer distance.
-Not measured here: the simulation displacement of prior work (no physics engine yet).
+- object F@5mm, F@10mm and Chamfer distance;
+- simulation displacement: how far the object's centre moves in 1 s of gravity with the hand
+  fixed, mm (simulation.py documents the physics set-up); mean and median.
+The object is recomputed after refinement as the pipeline does (near the first surface,
+meshing.update_grid). `refine_before_after.png` shows the first samples before and after.
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ import json
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -28,7 +32,10 @@ from ihoi_core.sdf.eval_data import hand_result, load_eval_samples
 from ihoi_core.sdf.evaluate import _noise_model, bootstrap_mean, condition_pose, score_mesh
 from ihoi_core.sdf.object_model import SDFObjectModel
 from ihoi_core.sdf.progress import ProgressBar
+from ihoi_core.sdf.simulation import simulation_displacement_mm
 from ihoi_core.types import CameraIntrinsics
+
+PICTURE_SAMPLES = 4
 
 CONTACT_MM = 2.0
 
@@ -41,12 +48,13 @@ def _contact(hand_c_verts: np.ndarray, sdf_fn) -> bool:
 
 def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, split: str,
                         max_samples: int, level: float = 1.0, keypoint_sigma_px: float = 4.0,
-                        config: RefineConfig = RefineConfig(), seed: int = 0) -> dict:
+                        config: RefineConfig = RefineConfig(), seed: int = 0,
+                        simulate: bool = True) -> dict:
     samples = load_eval_samples(data_dir, split, max_samples, np.random.default_rng(seed))
     noise = _noise_model(samples)
     condition = {0.5: 'noise0.5', 1.0: 'noise1', 1.5: 'noise1.5'}[level]
     mesh = hand_mesh()
-    rows = []
+    rows, picture = [], []
     bar = ProgressBar(len(samples))
     for i, sample in enumerate(samples):
         h, w = sample.image.shape[:2]
@@ -67,7 +75,8 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
         refine_ms = (time.perf_counter() - start) * 1000.0
         hand1 = hand_result(Pose(out.articulation.astype(np.float32), hand0.scale, out.c_T_w), K)
         start = time.perf_counter()
-        mesh1, _, sdf_fn1 = model.reconstruct_with_field(sample.image, intr, hand1)
+        mesh1, _, sdf_fn1 = model.reconstruct_with_field(sample.image, intr, hand1,
+                                                         previous=sdf_fn)
         recompute_ms = (time.perf_counter() - start) * 1000.0
         row = {'sample': i, 'object_id': sample.object_id, 'refine_ms': refine_ms,
                'recompute_ms': recompute_ms}
@@ -77,9 +86,14 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
             scores = score_mesh(obj.c_vertices if obj else None, obj.faces if obj else None,
                                 sample, hand.c_mesh_vertices, hand.mesh_faces,
                                 np.random.default_rng([seed, i, 7]))
-            row[tag] = {'epe_mm': float(epe), **scores,
+            sim = (simulation_displacement_mm(hand.c_mesh_vertices, hand.mesh_faces,
+                                              obj.c_vertices, obj.faces)
+                   if obj is not None and simulate else float('nan'))
+            row[tag] = {'epe_mm': float(epe), **scores, 'sim_mm': sim,
                         'contact': float(_contact(hand.c_mesh_vertices, fn)) if fn else 0.0}
         rows.append(row)
+        if len(picture) < PICTURE_SAMPLES:
+            picture.append(_before_after_row(sample, intr, hand0, mesh0, hand1, mesh1))
         bar.update(i + 1, sample.object_id)
     bar.close()
     report = summarize_refinement(rows, seed)
@@ -89,15 +103,45 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / 'refine_report.json').write_text(json.dumps(report, indent=1))
     (out_dir / 'refine_report.md').write_text(markdown(report))
+    if picture:
+        cv2.imwrite(str(out_dir / 'refine_before_after.png'),
+                    cv2.cvtColor(np.vstack(picture), cv2.COLOR_RGB2BGR))
     return report
+
+
+def _before_after_row(sample, intr: CameraIntrinsics, hand0, mesh0, hand1, mesh1,
+                      size: int = 224) -> np.ndarray:
+    """The image with hand and object, and a side view, before and after; then the truth."""
+    from ihoi_core.overlay import HAND_COLOR, OBJECT_COLOR, render_mesh
+    from ihoi_core.sdf.report import draw_points, label, novel_view
+    centre = sample.c_surface.mean(0)
+    tiles = []
+    for tag, hand, obj in (('before', hand0, mesh0), ('after', hand1, mesh1)):
+        view = np.ascontiguousarray(sample.image.copy())
+        side = np.full_like(sample.image, 255)
+        render_mesh(view, intr, hand.c_mesh_vertices, hand.mesh_faces, HAND_COLOR, 0.5)
+        render_mesh(side, intr, novel_view(hand.c_mesh_vertices, centre, np.pi / 2),
+                    hand.mesh_faces, HAND_COLOR, 0.9)
+        if obj is not None:
+            render_mesh(view, intr, obj.c_vertices, obj.faces, OBJECT_COLOR, 0.6)
+            render_mesh(side, intr, novel_view(obj.c_vertices, centre, np.pi / 2), obj.faces,
+                        OBJECT_COLOR, 0.6)
+        tiles += [label(view, f'{tag}: image view'), label(side, f'{tag}: side view')]
+    truth = np.full_like(sample.image, 255)
+    draw_points(truth, intr, novel_view(sample.c_surface, centre, np.pi / 2), (20, 60, 200))
+    tiles.append(label(truth, 'true surface, side view'))
+    return np.hstack([cv2.resize(t, (size, size)) for t in tiles])
 
 
 def summarize_refinement(rows: list[dict], seed: int) -> dict:
     rng = np.random.default_rng(seed)
-    metrics = ('epe_mm', 'intersection_cm3', 'contact', 'f5', 'f10', 'chamfer_mm')
+    metrics = ('epe_mm', 'intersection_cm3', 'contact', 'f5', 'f10', 'chamfer_mm', 'sim_mm')
     table = {tag: {m: bootstrap_mean(np.array([r[tag][m] for r in rows], float), rng)
                    for m in metrics} for tag in ('before', 'after')}
-    return {'evaluated': len(rows), 'table': table,
+    sim_median = {tag: float(np.nanmedian([r[tag]['sim_mm'] for r in rows]))
+                  if rows and np.isfinite([r[tag]['sim_mm'] for r in rows]).any() else None
+                  for tag in ('before', 'after')}
+    return {'evaluated': len(rows), 'table': table, 'sim_median_mm': sim_median,
             'median_refine_ms': float(np.median([r['refine_ms'] for r in rows])) if rows else None,
             'median_recompute_ms': (float(np.median([r['recompute_ms'] for r in rows]))
                                     if rows else None)}
@@ -106,11 +150,16 @@ def summarize_refinement(rows: list[dict], seed: int) -> dict:
 def markdown(report: dict) -> str:
     lines = [f"# Test-time refinement: {report['split']}, {report['evaluated']} samples, "
              f"pose noise {report['level']}x ({report['noise_source']})", '',
-             '| | EPE mm | IV cm³ | contact ratio | F@5mm | F@10mm | CD mm |', '|---|---|---|---|---|---|---|']
+             '| | EPE mm | IV cm³ | contact ratio | F@5mm | F@10mm | CD mm | sim. displacement '
+             'mm (mean) | sim. displacement mm (median) |',
+             '|---|---|---|---|---|---|---|---|---|']
     for tag in ('before', 'after'):
         cells = [f'{m:.3f} [{lo:.3f}, {hi:.3f}]' for m, lo, hi in report['table'][tag].values()]
+        median = report['sim_median_mm'][tag]
+        cells.append('n/a' if median is None else f'{median:.1f}')
         lines.append(f'| {tag} | ' + ' | '.join(cells) + ' |')
     lines += ['', f"Median added time: refinement {report['median_refine_ms']:.0f} ms + "
-              f"object recomputed once {report['median_recompute_ms']:.0f} ms (2 cores, shared).",
-              'Simulation displacement: not measured (no physics engine in the project yet).']
+              f"object recomputed once {report['median_recompute_ms']:.0f} ms.",
+              'Simulation: hand fixed, object convex hull at 500 kg/m³, gravity along camera +y '
+              'for 1 s at 240 Hz, friction 0.8 (ihoi_core/sdf/simulation.py).']
     return '\n'.join(lines) + '\n'

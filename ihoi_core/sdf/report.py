@@ -80,14 +80,14 @@ def write_robustness_plot(report: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def _novel_view(c_points: np.ndarray, centre: np.ndarray, angle: float) -> np.ndarray:
+def novel_view(c_points: np.ndarray, centre: np.ndarray, angle: float) -> np.ndarray:
     """Rotate camera-frame points about the vertical axis through centre (a side view)."""
     c, s = np.cos(angle), np.sin(angle)
     rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     return (c_points - centre) @ rot.T + centre
 
 
-def _draw_points(canvas: np.ndarray, intr: CameraIntrinsics, c_points: np.ndarray,
+def draw_points(canvas: np.ndarray, intr: CameraIntrinsics, c_points: np.ndarray,
                  color: tuple[int, int, int]) -> None:
     z = np.maximum(c_points[:, 2], 1e-3)
     uv = np.stack([intr.fx * c_points[:, 0] / z + intr.cx,
@@ -108,26 +108,26 @@ def _tile(sample, mesh_by_method: dict, methods: list[str], size: int = 192) -> 
     image_view = np.ascontiguousarray(sample.image.copy())
     if first['c_vertices'] is not None:
         render_mesh(image_view, intr, first['c_vertices'], first['faces'], OBJECT_COLOR, 0.7)
-    tiles.append(_label(image_view, f'image + {methods[0]}'))
+    tiles.append(label(image_view, f'image + {methods[0]}'))
     for method in methods:
         canvas = np.full_like(sample.image, 255)
         m = mesh_by_method[method]
         hand = m['hand']
-        render_mesh(canvas, intr, _novel_view(hand.c_mesh_vertices, centre, np.pi / 2),
+        render_mesh(canvas, intr, novel_view(hand.c_mesh_vertices, centre, np.pi / 2),
                     hand.mesh_faces, HAND_COLOR, 0.9)
         if m['c_vertices'] is not None:
-            render_mesh(canvas, intr, _novel_view(m['c_vertices'], centre, np.pi / 2),
+            render_mesh(canvas, intr, novel_view(m['c_vertices'], centre, np.pi / 2),
                         m['faces'], OBJECT_COLOR, 0.9)
-        tiles.append(_label(canvas, f'{method}, side view'))
+        tiles.append(label(canvas, f'{method}, side view'))
     truth = np.full_like(sample.image, 255)
-    render_mesh(truth, intr, _novel_view(first['hand'].c_mesh_vertices, centre, np.pi / 2),
+    render_mesh(truth, intr, novel_view(first['hand'].c_mesh_vertices, centre, np.pi / 2),
                 first['hand'].mesh_faces, HAND_COLOR, 0.9)
-    _draw_points(truth, intr, _novel_view(sample.c_surface, centre, np.pi / 2), (20, 60, 200))
-    tiles.append(_label(truth, 'true surface, side view'))
+    draw_points(truth, intr, novel_view(sample.c_surface, centre, np.pi / 2), (20, 60, 200))
+    tiles.append(label(truth, 'true surface, side view'))
     return np.hstack([cv2.resize(t, (size, size)) for t in tiles])
 
 
-def _label(image: np.ndarray, text: str) -> np.ndarray:
+def label(image: np.ndarray, text: str) -> np.ndarray:
     out = np.ascontiguousarray(image.copy())
     cv2.putText(out, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     return out

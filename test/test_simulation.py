@@ -1,0 +1,25 @@
+"""Simulation displacement: a supported object stays, an unsupported one falls."""
+import numpy as np
+import trimesh
+
+from ihoi_core.sdf.simulation import DURATION_S, GRAVITY_M_S2, simulation_displacement_mm
+
+
+def _box(extents, centre):
+    box = trimesh.creation.box(extents=extents)
+    return box.vertices + np.asarray(centre), box.faces
+
+
+def test_an_object_resting_on_a_support_barely_moves():
+    cube_v, cube_f = _box((0.04, 0.04, 0.04), (0.0, 0.0, 0.5))
+    # A 'hand' slab under the cube: gravity is camera +y, so below means larger y.
+    slab_v, slab_f = _box((0.2, 0.01, 0.2), (0.0, 0.0205 + 0.005, 0.5))
+    assert simulation_displacement_mm(slab_v, slab_f, cube_v, cube_f) < 5.0
+
+
+def test_an_unsupported_object_falls_freely():
+    cube_v, cube_f = _box((0.04, 0.04, 0.04), (0.0, 0.0, 0.5))
+    slab_v, slab_f = _box((0.2, 0.01, 0.2), (0.0, -0.2, 0.5))  # above it: no support
+    free_fall_mm = 0.5 * GRAVITY_M_S2 * DURATION_S ** 2 * 1000.0
+    moved = simulation_displacement_mm(slab_v, slab_f, cube_v, cube_f)
+    assert 0.9 * free_fall_mm < moved < 1.01 * free_fall_mm
