@@ -32,6 +32,8 @@ NUM_JOINTS = 16  # wrist + 15 articulated finger joints
 NUM_ARTICULATED = 15
 ARTICULATION_NAMES = tuple(f'{name}_{axis}' for name in JOINT_NAMES[1:] for axis in 'xyz')
 PARENTS = (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14)
+# The finger joints grouped by their distance from the wrist (1, 2, 3), for batched kinematics.
+JOINTS_BY_DEPTH = ((1, 4, 7, 10, 13), (2, 5, 8, 11, 14), (3, 6, 9, 12, 15))
 
 # 21 keypoints in MediaPipe order: wrist, then thumb, index, middle, ring, pinky (base to tip).
 # Each entry is the joint at that keypoint, or -(1 + j) for the fingertip beyond joint j.
@@ -43,6 +45,9 @@ KEYPOINT_NAMES = ('wrist',
                   'pinky_mcp', 'pinky_pip', 'pinky_dip', 'pinky_tip')
 KEYPOINT_JOINTS = (0, 13, 14, 15, -16, 1, 2, 3, -4, 4, 5, 6, -7, 10, 11, 12, -13, 7, 8, 9, -10)
 TIP_JOINTS = (3, 6, 9, 12, 15)  # distal joints that carry a fingertip (index, middle, pinky, ring, thumb)
+# Each keypoint's row in the 16 joint origins followed by the 5 fingertips (KEYPOINT_JOINTS: -t-1
+# is the tip of distal joint t).
+_KEYPOINT_ROWS = [k if k >= 0 else NUM_JOINTS + TIP_JOINTS.index(-k - 1) for k in KEYPOINT_JOINTS]
 # Chains of keypoint indices (MediaPipe order) from the wrist to each fingertip, for drawing.
 KEYPOINT_CHAINS = ((0, 1, 2, 3, 4), (0, 5, 6, 7, 8), (0, 9, 10, 11, 12), (0, 13, 14, 15, 16),
                    (0, 17, 18, 19, 20), (5, 9, 13, 17))
@@ -141,26 +146,29 @@ def forward_kinematics(articulation: torch.Tensor, scale: torch.Tensor | float =
     skel = skeleton or default_skeleton(articulation.dtype)
     batch = articulation.shape[0]
     local_rot = skel.rest_rot[1:] @ axis_angle_to_matrix(articulation)  # (B, 15, 3, 3)
-    eye = torch.eye(3, dtype=articulation.dtype).expand(batch, 3, 3)
-    w_R = [eye]
-    w_t = [torch.zeros(batch, 3, dtype=articulation.dtype)]
-    for j in range(1, NUM_JOINTS):
-        p = PARENTS[j]
-        w_t.append(w_t[p] + (w_R[p] @ skel.offsets[j]))
-        w_R.append(w_R[p] @ local_rot[:, j - 1])
-    w_R_j = torch.stack(w_R, 1)  # (B, 16, 3, 3)
-    w_t_j = torch.stack(w_t, 1)  # (B, 16, 3)
+    # The five fingers are chains of three joints: compute one depth of all fingers at a time
+    # (3 batched steps instead of 15 small ones; test-time refinement runs this every step).
+    w_R_j = torch.eye(3, dtype=articulation.dtype).expand(batch, 1, 3, 3)  # (B, 1, 3, 3)
+    w_t_j = torch.zeros(batch, 1, 3, dtype=articulation.dtype)
+    computed = [0]  # joint ids in the order their frames were appended
+    for depth_joints in JOINTS_BY_DEPTH:
+        parents = [computed.index(PARENTS[j]) for j in depth_joints]  # one depth up: all known
+        p_R, p_t = w_R_j[:, parents], w_t_j[:, parents]
+        joints = list(depth_joints)
+        w_t_j = torch.cat([w_t_j, p_t + (p_R @ skel.offsets[joints, :, None])[..., 0]], 1)
+        w_R_j = torch.cat([w_R_j, p_R @ local_rot[:, [j - 1 for j in joints]]], 1)
+        computed += joints
+    order = np.argsort(computed)
+    w_R_j = w_R_j[:, order]  # (B, 16, 3, 3) back in joint order
+    w_t_j = w_t_j[:, order]  # (B, 16, 3)
     tips = w_t_j[:, list(TIP_JOINTS)] + (w_R_j[:, list(TIP_JOINTS)] @ skel.tip_offsets[..., None])[..., 0]
     scale_t = torch.as_tensor(scale, dtype=articulation.dtype).reshape(-1, 1, 1)
     w_t_j = w_t_j * scale_t
     tips = tips * scale_t
-    tip_slot = {j: i for i, j in enumerate(TIP_JOINTS)}
-    keypoints = [tips[:, tip_slot[-k - 1]] if k < 0 else w_t_j[:, k] for k in KEYPOINT_JOINTS]
-    w_keypoints = torch.stack(keypoints, 1)
-    w_T_j = torch.zeros(batch, NUM_JOINTS, 4, 4, dtype=articulation.dtype)
-    w_T_j[:, :, :3, :3] = w_R_j
-    w_T_j[:, :, :3, 3] = w_t_j
-    w_T_j[:, :, 3, 3] = 1.0
+    w_keypoints = torch.cat([w_t_j, tips], 1)[:, _KEYPOINT_ROWS]
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=articulation.dtype)
+    w_T_j = torch.cat([torch.cat([w_R_j, w_t_j[..., None]], -1),
+                       bottom.expand(batch, NUM_JOINTS, 1, 4)], -2)
     return w_T_j, w_keypoints
 
 

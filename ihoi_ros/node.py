@@ -28,6 +28,7 @@ from visualization_msgs.msg import Marker
 from ihoi_core.object_loading import MESH_RESOLUTIONS, load_object_model, resolve_checkpoint
 from ihoi_core.overlay import draw_overlay
 from ihoi_core.pipeline import HAND_CHOICES
+from ihoi_core.refine import RefineConfig
 from ihoi_core.types import InputError
 from ihoi_ros.image_conversion import (DEFAULT_MAX_IMAGE_PIXELS, camera_info_to_intrinsics,
                                        fallback_intrinsics, image_to_rgb)
@@ -51,6 +52,7 @@ class NodeSettings:
     checkpoint: str = ''  # object model weights; '' = the shipped ones (if any), 'none' = hands
     mesh_resolution: int = 64  # marching-cubes grid of the object mesh, cells per side
     refine: bool = False  # test-time refinement of the hand against the object (costs time)
+    refine_iterations: int = RefineConfig().iterations  # its iteration budget (Adam steps)
     publish_debug_image: bool = True  # publish ~/debug_image (the overlay)
     reliable_qos: bool = False  # reliable subscriptions (bag replay) instead of sensor-data QoS
     max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # larger images are skipped with a warning
@@ -89,6 +91,9 @@ DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change c
     'refine': ParameterDescriptor(
         description='Test-time refinement of the hand against the predicted object (paper Sec. '
                     '3.4); adds a second object pass per frame', read_only=True),
+    'refine_iterations': ParameterDescriptor(
+        description='Iteration budget of the refinement (Adam steps); more costs about 7 ms '
+                    'each', read_only=True, integer_range=[IntegerRange(from_value=1, to_value=200)]),
     'publish_debug_image': ParameterDescriptor(
         description='Publish ~/debug_image, the image with the fitted hand drawn over it '
                     '(drawn only while something subscribes)'),
@@ -319,7 +324,8 @@ def build_pipeline(settings: NodeSettings):
         raise StartupError(f'cannot load the object model checkpoint {settings.checkpoint!r}: '
                            f'{type(error).__name__}: {error}') from None
     config = PipelineConfig(hand=settings.hand, max_image_pixels=settings.max_image_pixels,
-                            refine=settings.refine)
+                            refine=settings.refine,
+                            refinement=RefineConfig(iterations=settings.refine_iterations))
     try:
         return Pipeline(config, object_model)
     except Exception as error:  # noqa: BLE001 (e.g. MediaPipe missing: one line at start-up)

@@ -92,7 +92,7 @@ def test_small_floating_pieces_are_dropped():
 def test_update_grid_follows_a_surface_that_moved_a_little():
     before, _ = sparse_grid(sphere(0.37), 4096, 9, 3, 0.5)
     moved = sphere(0.39)  # the surface moves by 0.02, under a voxel (0.031)
-    after, queried = update_grid(moved, before, band=0.06, chunk_size=4096)
+    after, queried = update_grid(moved, before, chunk_size=4096)
     full, full_queried = sparse_grid(moved, 4096, 9, 3, 0.5)
     assert queried < 0.5 * full_queried
     verts, _ = marching_cubes(after)

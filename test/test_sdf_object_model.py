@@ -121,3 +121,23 @@ def test_recompute_after_refinement_reuses_the_first_field(handedness):
     assert status == 'ok'  # the same field near the same surface: the same mesh
     np.testing.assert_allclose(again.c_vertices, first.c_vertices, atol=1e-6)
     np.testing.assert_array_equal(again.faces, first.faces)
+
+
+def test_recompute_starts_afresh_when_the_surface_moved_away():
+    class MovingBall(SDFObjectModel):  # a different ball on every encode-free query pass
+        centres = iter([[0.2, 0.0, -0.1], [-0.5, 0.4, 0.3]])
+
+        def sdf_function(self, encoded):
+            c = np.array(next(self.centres))
+            return lambda p: (np.linalg.norm(p - c, axis=1) - 0.2).astype(np.float32)
+
+    model = MovingBall(model=HandObjectSDF(SMALL))
+    hand = _hand('right')
+    _, status, field = model.reconstruct_with_field(IMAGE, INTR, hand)
+    model.centres = iter([[-0.5, 0.4, 0.3]] * 3)
+    mesh, status, _ = model.reconstruct_with_field(IMAGE, INTR, hand, previous=field)
+    assert status == 'ok'
+    w_centre = NORM_CENTER_W + NORM_HALF_SIZE_M * np.array([-0.5, 0.4, 0.3])
+    c_centre = hand.c_T_w[:3, :3] @ w_centre + hand.c_T_w[:3, 3]
+    r = np.linalg.norm(mesh.c_vertices - c_centre, axis=1)
+    assert np.abs(r - 0.2 * NORM_HALF_SIZE_M).max() < 2.0 / 64 * NORM_HALF_SIZE_M

@@ -45,6 +45,10 @@ def register(subparsers) -> None:
                    'mediapipe (default: all)')
     e.add_argument('--seed', type=int, default=0)
     e.add_argument('--threads', type=int, default=2, help='torch threads (with --workers 1)')
+    e.add_argument('--band-factor', type=float, default=0.5,
+                   help='meshing band of every model (InferenceConfig.band_factor); the default '
+                   '0.5 is exact for a true SDF, fair to every variant; the shipped default 0.1 '
+                   'is faster and measured equal for ours')
     e.add_argument('--workers', type=int, default=1,
                    help='processes scoring samples in parallel, one torch thread each')
     e.set_defaults(func=_eval)
@@ -59,6 +63,7 @@ def register(subparsers) -> None:
     r.add_argument('--level', type=float, default=1.0, choices=(0.5, 1.0, 1.5),
                    help='pose noise, multiple of the measured MediaPipe-fit error')
     r.add_argument('--iterations', type=int, help='refinement steps (default: RefineConfig)')
+    r.add_argument('--lr', type=float, help='refinement step size (default: RefineConfig)')
     r.add_argument('--max-points', type=int,
                    help='hand surface points per step (default: RefineConfig)')
     r.add_argument('--no-simulation', action='store_true',
@@ -89,11 +94,13 @@ def _eval(args) -> int:
     from ihoi_core.object_loading import SHIPPED_WEIGHTS
     from ihoi_core.sdf.object_model import SDFObjectModel
     torch.set_num_threads(args.threads)
-    models = {'ours': SDFObjectModel(args.weights or SHIPPED_WEIGHTS)}
+    from ihoi_core.sdf.config import InferenceConfig
+    inference = InferenceConfig(band_factor=args.band_factor)
+    models = {'ours': SDFObjectModel(args.weights or SHIPPED_WEIGHTS, inference)}
     if args.ablation_none:
-        models['none'] = SDFObjectModel(args.ablation_none)
+        models['none'] = SDFObjectModel(args.ablation_none, inference)
     if args.ablation_raw_pose:
-        models['raw_pose'] = SDFObjectModel(args.ablation_raw_pose)
+        models['raw_pose'] = SDFObjectModel(args.ablation_raw_pose, inference)
     conditions = args.conditions or list(CONDITIONS)
     unknown = set(conditions) - set(CONDITIONS)
     if unknown:
@@ -113,7 +120,7 @@ def _eval_refine(args) -> int:
     from ihoi_core.sdf.refine_eval import evaluate_refinement
     torch.set_num_threads(args.threads)
     model = SDFObjectModel(args.weights or SHIPPED_WEIGHTS)
-    config = replace_fields(RefineConfig(), iterations=args.iterations,
+    config = replace_fields(RefineConfig(), iterations=args.iterations, lr=args.lr,
                             max_points=args.max_points)
     evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, args.level,
                         config=config, seed=args.seed, simulate=not args.no_simulation)

@@ -110,10 +110,10 @@ class InferenceConfig:
     # points, F5 0.309; 0.05 -> 11.9k points, F5 0.290; a dense 65^3 grid gives the same F5 as
     # 0.1 (0.325 vs 0.326 on 16 images). `python -m ihoi_core.sdf.bench latency --data D
     # --samples 32 --band-factor X` prints the points, the time and F5 of a setting.
+    # A field whose surface is thinner than the coarse grid's values suggest (the raw-pose
+    # ablation's: 15 of those 32 images gave no mesh at 0.1) needs the exact band.
     band_factor: float = 0.1
-    # After test-time refinement the field is recomputed only where the first one was within this
-    # distance of its zero level (normalized units; 0.06 x 0.12 m = 7 mm): see meshing.update_grid.
-    recompute_band: float = 0.06
+    fallback_band_factor: float = 0.5  # meshed again with this when band_factor finds no surface
     max_points: int = 40000  # cap on queried points per image (bounds latency, see meshing.py)
     chunk_size: int = 4096  # query points per network call (larger chunks spill the caches)
 

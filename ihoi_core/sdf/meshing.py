@@ -74,20 +74,25 @@ def _upsample(grid: np.ndarray) -> np.ndarray:
 
 
 def sparse_grid(sdf_fn: SDFFunction, chunk_size: int, coarse_resolution: int = 9,
-                levels: int = 3, band_factor: float = 0.5,
+                levels: int = 3, band_factor: float | tuple[float, ...] = 0.5,
                 max_points: int | None = None) -> tuple[np.ndarray, int]:
     """SDF on the fine grid of (coarse_resolution - 1) 2^levels + 1 points per axis, evaluated
     only near the zero level. Returns the grid and the number of points queried.
 
+    band_factor: one value for every level, or one per level (coarse to fine).
     max_points caps the queries (the latency) when the field is far from a distance function
     (e.g. an undertrained model): each level then refines only the cells nearest the zero level
     that the remaining budget allows (a cell adds at most 19 points).
     """
+    factors = tuple(band_factor) if isinstance(band_factor, (tuple, list)) \
+        else (band_factor,) * levels
+    if len(factors) != levels:
+        raise ValueError(f'band_factor needs one value per level ({levels}), got {factors}')
     grid = dense_grid(sdf_fn, coarse_resolution, chunk_size)
     queried = grid.size
-    for _ in range(levels):
+    for factor in factors:
         res = grid.shape[0]
-        band = band_factor * np.sqrt(3.0) * 2.0 / (res - 1)
+        band = factor * np.sqrt(3.0) * 2.0 / (res - 1)
         max_cells = None if max_points is None else max(max_points - queried, 0) // 19
         active = _active_cells(grid, band, max_cells)
         fine = _upsample(grid)
@@ -105,18 +110,35 @@ def sparse_grid(sdf_fn: SDFFunction, chunk_size: int, coarse_resolution: int = 9
     return grid, queried
 
 
-def update_grid(sdf_fn: SDFFunction, grid: np.ndarray, band: float,
-                chunk_size: int) -> tuple[np.ndarray, int]:
-    """A grid from sparse_grid re-evaluated with a new sdf_fn at the points where the old values
-    were within `band` (normalized units) of the zero level; elsewhere the old values stay.
-    For a field that changed a little (the same image and a refined hand) this finds the new
-    level set wherever it moved less than about `band`, at a fraction of sparse_grid's queries.
-    Returns the new grid and the number of points queried."""
-    near = np.abs(grid) <= band
+def surface_points(grid: np.ndarray) -> np.ndarray:
+    """Bool mask of the grid points at either end of an edge whose sign changes: the points
+    marching cubes places the surface between."""
+    negative = grid < 0
+    mask = np.zeros(grid.shape, bool)
+    for axis in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        change = negative[tuple(lo)] != negative[tuple(hi)]
+        mask[tuple(lo)] |= change
+        mask[tuple(hi)] |= change
+    return mask
+
+
+def update_grid(sdf_fn: SDFFunction, grid: np.ndarray, chunk_size: int
+                ) -> tuple[np.ndarray | None, int]:
+    """A grid from sparse_grid re-evaluated with a new sdf_fn at its surface_points only; the
+    other values stay. For a field that changed a little (the same image and a refined hand)
+    this moves the surface by up to about a cell, at a fraction of sparse_grid's queries.
+    Returns the new grid, or None when the new values no longer straddle the zero level (the
+    surface moved further than that: use sparse_grid), and the number of points queried."""
+    near = surface_points(grid)
     ids = np.argwhere(near)
+    values = _evaluate(sdf_fn, grid_axis(grid.shape[0])[ids], chunk_size)
+    if not ((values < 0).any() and (values > 0).any()):
+        return None, len(ids)
     out = grid.copy()
-    if len(ids):
-        out[near] = _evaluate(sdf_fn, grid_axis(grid.shape[0])[ids], chunk_size)
+    out[near] = values
     return out, len(ids)
 
 

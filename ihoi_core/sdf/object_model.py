@@ -126,20 +126,25 @@ class SDFObjectModel:
 
         previous: the FixedField of an earlier call on the same image with the same hand before
         test-time refinement: its image features are reused with the new hand, and the field is
-        re-evaluated only near its surface (update_grid)."""
+        re-evaluated only at its surface (meshing.update_grid)."""
         cfg = self.config
-        if previous is None:
-            encoded = self.encode(image_rgb, intrinsics, hand)
-            grid, _ = sparse_grid(self.sdf_function(encoded), cfg.chunk_size,
-                                  cfg.coarse_resolution, cfg.levels, cfg.band_factor,
-                                  cfg.max_points)
-        else:
+        grid = None
+        if previous is not None:
             pose, mirrored = right_hand_pose(hand)
             if mirrored != previous.encoded.mirrored:
                 raise ValueError('previous field is of the other hand')
             encoded = EncodedHand(previous.encoded.features, hand_condition(pose), mirrored)
-            grid, _ = update_grid(self.sdf_function(encoded), previous.grid, cfg.recompute_band,
-                                  cfg.chunk_size)
+            # None when the surface left the updated points: then start afresh below.
+            grid, _ = update_grid(self.sdf_function(encoded), previous.grid, cfg.chunk_size)
+        else:
+            encoded = self.encode(image_rgb, intrinsics, hand)
+        if grid is None:
+            sdf_fn = self.sdf_function(encoded)
+            grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution, cfg.levels,
+                                  cfg.band_factor, cfg.max_points)
+            if not (grid < 0).any() and cfg.fallback_band_factor != cfg.band_factor:
+                grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution,
+                                      cfg.levels, cfg.fallback_band_factor, cfg.max_points)
         mesh, status = mesh_from_grid(grid)
         if mesh is None:
             return None, status, None
