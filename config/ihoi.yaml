@@ -12,7 +12,7 @@ ihoi_node:
     checkpoint: ''  # object model weights; '' = the shipped weights (if any), none = hands only
     mesh_resolution: 64  # finest marching-cubes grid of the object mesh: 16, 32, 64 or 128
     refine: false  # test-time refinement of the hand against the object (a second object pass)
-    refine_iterations: 8  # its iteration budget (Adam steps), about 7 ms each
+    refine_iterations: 6  # its iteration budget (Adam steps), about 7 ms each
     publish_debug_image: true  # publish ~/debug_image (the overlay; drawn only when watched)
     reliable_qos: false  # reliable input subscriptions (bag replay) instead of sensor-data QoS
     max_image_pixels: 16777216  # images with more pixels (here 4096 x 4096) are skipped

@@ -29,11 +29,12 @@ SdfFn = Callable[[torch.Tensor], torch.Tensor]  # (N, 3) camera-frame metres -> 
 class RefineConfig:
     """Settings of the refinement."""
 
-    # 8 steps of 0.04 (not 20 of 0.02): on 30 test images at noise 1x, intersection volume
-    # 0.69 -> 0.32 cm³ versus 0.42 cm³, keypoint error 124 -> 115 mm versus 114 mm, in 40% of
-    # the time (`ihoi eval-refine ... --iterations N --lr X`).
-    iterations: int = 8  # Adam steps
-    lr: float = 0.04  # Adam step size, radians (and metres for the wrist translation)
+    # 6 steps of 0.06 (not 20 of 0.02): on 30 test images at noise 1x, intersection volume
+    # 0.69 -> 0.28 cm³ versus 0.42 cm³ and keypoint error 124 -> 114 mm either way, in 30% of
+    # the time (`ihoi eval-refine ... --iterations N --lr X`); with the recompute the whole
+    # refinement stays near 100 ms on 2 cores (`ihoi bench --refine`).
+    iterations: int = 6  # Adam steps
+    lr: float = 0.06  # Adam step size, radians (and metres for the wrist translation)
     tau_m: float = 0.01  # contact points nearer than this to the object are pulled onto it
     epsilon_m: float = 0.001  # contact margin: a gap this small counts as touching
     w_penetration: float = 1.0  # weight of the penetration term (per mm of depth)

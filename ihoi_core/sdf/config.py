@@ -105,16 +105,19 @@ class InferenceConfig:
     levels: int = 3  # refinements, each halving the spacing: 9 -> 17 -> 33 -> 65 points per axis
     # Refine cells whose smallest corner |sdf| <= band_factor x cell diagonal. 0.5 is exact for a
     # true SDF (a surface point is within half a diagonal of some corner), but the trained field
-    # is small over wide regions and 0.5 spent the max_points cap before the finest level. On 32
-    # test images (shipped weights, true pose): 0.5 -> 27.6k points, F5 0.306; 0.1 -> 21.5k
-    # points, F5 0.309; 0.05 -> 11.9k points, F5 0.290; a dense 65^3 grid gives the same F5 as
-    # 0.1 (0.325 vs 0.326 on 16 images). `python -m ihoi_core.sdf.bench latency --data D
-    # --samples 32 --band-factor X` prints the points, the time and F5 of a setting.
-    # A field whose surface is thinner than the coarse grid's values suggest (the raw-pose
-    # ablation's: 15 of those 32 images gave no mesh at 0.1) needs the exact band.
+    # is small over wide regions, so 0.5 queries many points and then hits the max_points cap
+    # before the finest level. The shipped weights on 48 test images (true pose, 2 cores),
+    # `python -m ihoi_core.sdf.bench latency --data D --samples 48 --band-factor B
+    # --max-points P`:
+    #   B 0.5, P 40000: 27.8k points, 163 ms median, F5 0.298
+    #   B 0.1, P 40000: 19.6k points, 132 ms median, F5 0.295
+    #   B 0.1, P 24000: 15.2k points, 110 ms median (p90 118 ms), F5 0.301 (the defaults)
+    # A field whose surface is thinner than the coarse values suggest (the raw-pose ablation's:
+    # no mesh on 15 of 32 images at 0.1) needs the exact band: hence the fallback, and
+    # `ihoi eval` meshes every variant at 0.5.
     band_factor: float = 0.1
     fallback_band_factor: float = 0.5  # meshed again with this when band_factor finds no surface
-    max_points: int = 40000  # cap on queried points per image (bounds latency, see meshing.py)
+    max_points: int = 24000  # cap on queried points per image (bounds latency, see meshing.py)
     chunk_size: int = 4096  # query points per network call (larger chunks spill the caches)
 
 
