@@ -74,25 +74,20 @@ def _upsample(grid: np.ndarray) -> np.ndarray:
 
 
 def sparse_grid(sdf_fn: SDFFunction, chunk_size: int, coarse_resolution: int = 9,
-                levels: int = 3, band_factor: float | tuple[float, ...] = 0.5,
+                levels: int = 3, band_factor: float = 0.5,
                 max_points: int | None = None) -> tuple[np.ndarray, int]:
     """SDF on the fine grid of (coarse_resolution - 1) 2^levels + 1 points per axis, evaluated
     only near the zero level. Returns the grid and the number of points queried.
 
-    band_factor: one value for every level, or one per level (coarse to fine).
     max_points caps the queries (the latency) when the field is far from a distance function
     (e.g. an undertrained model): each level then refines only the cells nearest the zero level
     that the remaining budget allows (a cell adds at most 19 points).
     """
-    factors = tuple(band_factor) if isinstance(band_factor, (tuple, list)) \
-        else (band_factor,) * levels
-    if len(factors) != levels:
-        raise ValueError(f'band_factor needs one value per level ({levels}), got {factors}')
     grid = dense_grid(sdf_fn, coarse_resolution, chunk_size)
     queried = grid.size
-    for factor in factors:
+    for _ in range(levels):
         res = grid.shape[0]
-        band = factor * np.sqrt(3.0) * 2.0 / (res - 1)
+        band = band_factor * np.sqrt(3.0) * 2.0 / (res - 1)
         max_cells = None if max_points is None else max(max_points - queried, 0) // 19
         active = _active_cells(grid, band, max_cells)
         fine = _upsample(grid)
