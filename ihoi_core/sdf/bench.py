@@ -88,17 +88,14 @@ def object_latency(weights: Path | None, data: Path, split: str, samples: int,
     from ihoi_core.sdf.meshing import dense_grid, marching_cubes, sparse_grid
     from ihoi_core.sdf.metrics import point_metrics, sample_surface
     from ihoi_core.sdf.object_model import SDFObjectModel
-    from ihoi_core.types import CameraIntrinsics
     om = (SDFObjectModel(weights, inference) if weights else
           SDFObjectModel(config=inference, model=HandObjectSDF(ModelConfig())))
     cfg = om.config
     om.warm_up()
     rows = []
     for s in load_eval_samples(data, split, samples, np.random.default_rng(0)):
-        K = s.K
-        intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], s.image.shape[1],
-                                s.image.shape[0])
-        hand = hand_result(s.true_pose, K)
+        intr = s.intrinsics
+        hand = hand_result(s.true_pose, s.K)
         for _ in range(2):  # the second run is timed (the first warms caches up)
             t0 = time.perf_counter()
             encoded = om.encode(s.image, intr, hand)

@@ -13,7 +13,7 @@ from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.hand_model import forward_kinematics
 from ihoi_core.sdf.crop import project
 from ihoi_core.sdf.dataset import Pose, split_shards
-from ihoi_core.types import HandResult
+from ihoi_core.types import CameraIntrinsics, HandResult
 
 
 @dataclass
@@ -27,6 +27,13 @@ class EvalSample:
     c_surface: np.ndarray  # (S, 3) true object surface points, camera frame, metres
     object_id: str
     family: str
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The render's camera (K and image size)."""
+        h, w = self.image.shape[:2]
+        K = self.K
+        return CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
 
 
 def load_eval_samples(data_dir: Path, split: str, max_samples: int,

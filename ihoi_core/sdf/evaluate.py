@@ -23,7 +23,6 @@ from ihoi_core.sdf.metrics import intersection_volume_cm3, point_metrics, sample
 from ihoi_core.sdf.noise import PoseNoise, measure_estimator_error, noisy_pose
 from ihoi_core.sdf.object_model import SDFObjectModel
 from ihoi_core.sdf.progress import ProgressBar
-from ihoi_core.types import CameraIntrinsics
 
 CONDITIONS = ('true', 'noise0.5', 'noise1', 'noise1.5', 'mediapipe')
 NOISE_LEVELS = {'true': 0.0, 'noise0.5': 0.5, 'noise1': 1.0, 'noise1.5': 1.5}
@@ -83,9 +82,8 @@ def score_sample(index: int, sample: EvalSample, models: dict[str, SDFObjectMode
     """The records of one sample under every condition and method, and its meshes if
     keep_meshes. Depends only on (seed, index), not on the order samples are scored in."""
     records, meshes = [], []
-    h, w = sample.image.shape[:2]
     K = sample.K
-    intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
+    intr = sample.intrinsics
     for condition in conditions:
         pose = condition_pose(sample, index, condition, noise, seed)
         if pose is None:

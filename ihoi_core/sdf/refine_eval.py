@@ -57,9 +57,8 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
     rows, picture = [], []
     bar = ProgressBar(len(samples))
     for i, sample in enumerate(samples):
-        h, w = sample.image.shape[:2]
         K = sample.K
-        intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
+        intr = sample.intrinsics
         true_hand = hand_result(sample.true_pose, K)
         pose = condition_pose(sample, i, condition, noise, seed)
         hand0 = hand_result(pose, K)

@@ -99,9 +99,7 @@ def draw_points(canvas: np.ndarray, intr: CameraIntrinsics, c_points: np.ndarray
 
 def _tile(sample, mesh_by_method: dict, methods: list[str], size: int = 192) -> np.ndarray:
     """One row: the image with the prediction, then per method a novel view, then the truth."""
-    h, w = sample.image.shape[:2]
-    K = sample.K
-    intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
+    intr = sample.intrinsics
     first = mesh_by_method[methods[0]]
     centre = sample.c_surface.mean(0)
     tiles = []
