@@ -34,7 +34,8 @@ class RefineConfig:
     # the time (`ihoi eval-refine ... --iterations N --lr X`); with the recompute the whole
     # refinement stays near 100 ms on 2 cores (`ihoi bench --refine`).
     iterations: int = 6  # Adam steps
-    lr: float = 0.06  # Adam step size, radians (and metres for the wrist translation)
+    lr: float = 0.06  # Adam step size of the articulation and the wrist rotation, radians
+    lr_translation_m: float = 0.005  # Adam step size of the wrist translation, metres
     tau_m: float = 0.01  # contact points nearer than this to the object are pulled onto it
     epsilon_m: float = 0.001  # contact margin: a gap this small counts as touching
     w_penetration: float = 1.0  # weight of the penetration term (per mm of depth)
@@ -83,7 +84,9 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
     art = art0.clone().requires_grad_(True)
     rvec = torch.tensor(matrix_to_axis_angle_np(c_T_w[:3, :3]), dtype=dtype, requires_grad=True)
     trans = torch.tensor(c_T_w[:3, 3], dtype=dtype, requires_grad=True)
-    params = [art, rvec, trans] if config.optimize_wrist else [art]
+    groups = [{'params': [art]}]
+    if config.optimize_wrist:
+        groups += [{'params': [rvec]}, {'params': [trans], 'lr': config.lr_translation_m}]
     lower, upper = (torch.tensor(a, dtype=dtype) for a in articulation_limits())
     uv = torch.tensor(keypoints_2d, dtype=dtype)
     box = float(max(np.ptp(keypoints_2d, axis=0).max(), 1.0)) * 0.05
@@ -111,7 +114,7 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
 
     weights = {'penetration': config.w_penetration, 'contact': config.w_contact,
                'keypoints': config.w_keypoints, 'prior': config.w_prior}
-    optimizer = torch.optim.Adam(params, lr=config.lr)
+    optimizer = torch.optim.Adam(groups, lr=config.lr)
     start = None
     for _ in range(config.iterations):
         optimizer.zero_grad()

@@ -48,3 +48,16 @@ def test_refinement_reduces_penetration_and_keeps_keypoints():
     proj = np.stack([INTR.fx * c_kp[:, 0] / c_kp[:, 2] + INTR.cx,
                      INTR.fy * c_kp[:, 1] / c_kp[:, 2] + INTR.cy], 1)
     assert np.linalg.norm(proj - uv, axis=1).mean() < 8.0  # pixels: still on the detected hand
+
+
+def test_wrist_refinement_moves_a_misplaced_hand_back_onto_its_keypoints():
+    art, c_T_w, uv, _ = _scene()
+    far = lambda p: torch.full((len(p),), 1.0)  # noqa: E731  no object: keypoints only
+    start = c_T_w.copy()
+    start[:3, 3] += [0.012, -0.008, 0.0]  # 12 mm and 8 mm off sideways: ~15 px in the image
+    out = refine_hand(hand_mesh(), art, 1.0, start, False, uv, INTR, far,
+                      RefineConfig(iterations=20, optimize_wrist=True))
+    lateral_mm = lambda T: 1000 * np.linalg.norm(T[:2, 3] - c_T_w[:2, 3])  # noqa: E731
+    assert lateral_mm(out.c_T_w) < 0.5 * lateral_mm(start)
+    # Steps of lr_translation_m: the wrist cannot run away in a few iterations.
+    assert np.linalg.norm(out.c_T_w[:3, 3] - start[:3, 3]) < 20 * 0.005 + 1e-6

@@ -80,3 +80,36 @@ def test_primitive_baseline_is_a_closed_mesh_in_front_of_the_palm():
     mesh = trimesh.Trimesh(verts, faces)
     assert mesh.is_watertight and mesh.volume > 0
     assert verts[:, 2].mean() < 0.5  # palm side is -z of the wrist frame
+
+
+def test_wrist_frame_scores_cancel_the_wrist_pose_error_and_keep_the_rest():
+    from ihoi_core.geometry import axis_angle_to_matrix_np
+    from ihoi_core.sdf.eval_data import EvalSample
+    from ihoi_core.sdf.evaluate import score_mesh
+    rng = np.random.default_rng(3)
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.03)
+    w_verts = np.asarray(sphere.vertices) + [0.0, 0.0, 0.05]  # the object, wrist frame
+    c_T_w = np.eye(4)
+    c_T_w[:3, 3] = [0.02, -0.01, 0.5]
+    c_surface = w_verts @ c_T_w[:3, :3].T + c_T_w[:3, 3]
+    sample = EvalSample(np.zeros((8, 8, 3), np.uint8), np.eye(3),
+                        Pose(np.zeros((15, 3), np.float32), 1.0, c_T_w), None,
+                        c_surface, 'sphere', 'sphere')
+    hand_v, hand_f = np.asarray(sphere.vertices) + [1.0, 0, 0], np.asarray(sphere.faces)
+    # The conditioning wrist is 4 cm too deep and turned 0.3 rad; the prediction is the true
+    # object in that wrong wrist frame: exact in the wrist frame, 4 cm off in the camera frame.
+    wrong = np.eye(4)
+    wrong[:3, :3] = axis_angle_to_matrix_np(np.array([0.0, 0.3, 0.0]))
+    wrong[:3, 3] = c_T_w[:3, 3] + [0.0, 0.0, 0.04]
+    c_pred = w_verts @ wrong[:3, :3].T + wrong[:3, 3]
+    s = score_mesh(c_pred, sphere.faces, sample, hand_v, hand_f, rng, wrong)
+    assert s['f5'] < 0.2 and s['chamfer_mm'] > 10
+    assert s['wrist_f5'] > 0.95 and s['wrist_chamfer_mm'] < 1.0
+    # Under the true pose the two frames agree exactly.
+    t = score_mesh(c_surface, sphere.faces, sample, hand_v, hand_f,
+                   np.random.default_rng(4), c_T_w)
+    assert t['wrist_f5'] == t['f5'] and t['wrist_chamfer_mm'] == pytest.approx(t['chamfer_mm'])
+    # The same misplaced mesh from a hand at the true wrist pose is wrong in both frames.
+    off = score_mesh(c_pred, sphere.faces, sample, hand_v, hand_f, np.random.default_rng(5),
+                     c_T_w)
+    assert off['wrist_f5'] < 0.2

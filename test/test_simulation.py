@@ -2,7 +2,7 @@
 import numpy as np
 import trimesh
 
-from ihoi_core.sdf.simulation import DURATION_S, GRAVITY_M_S2, simulation_displacement_mm
+from ihoi_core.sdf.simulation import FREE_FALL_MM, simulation_displacement_mm
 
 
 def _box(extents, centre):
@@ -20,6 +20,6 @@ def test_an_object_resting_on_a_support_barely_moves():
 def test_an_unsupported_object_falls_freely():
     cube_v, cube_f = _box((0.04, 0.04, 0.04), (0.0, 0.0, 0.5))
     slab_v, slab_f = _box((0.2, 0.01, 0.2), (0.0, -0.2, 0.5))  # above it: no support
-    free_fall_mm = 0.5 * GRAVITY_M_S2 * DURATION_S ** 2 * 1000.0
     moved = simulation_displacement_mm(slab_v, slab_f, cube_v, cube_f)
-    assert 0.9 * free_fall_mm < moved < 1.01 * free_fall_mm
+    assert 0.99 * FREE_FALL_MM < moved < 1.01 * FREE_FALL_MM
+    assert 100.0 < FREE_FALL_MM < 110.0  # 35 steps of 1/240 s: 0.146 s

@@ -60,12 +60,17 @@ def register(subparsers) -> None:
     r.add_argument('-o', '--out', type=Path, required=True, help='report folder')
     r.add_argument('--weights', type=Path, help='default: the shipped weights')
     r.add_argument('--max-samples', type=int, default=100)
-    r.add_argument('--level', type=float, default=1.0, choices=(0.5, 1.0, 1.5),
-                   help='pose noise, multiple of the measured MediaPipe-fit error')
+    r.add_argument('--level', default='1.0', choices=('0.5', '1.0', '1.5', 'mediapipe'),
+                   help='pose noise, multiple of the measured MediaPipe-fit error, or '
+                   "'mediapipe': condition on MediaPipe's own fits")
     r.add_argument('--iterations', type=int, help='refinement steps (default: RefineConfig)')
     r.add_argument('--lr', type=float, help='refinement step size (default: RefineConfig)')
     r.add_argument('--max-points', type=int,
                    help='hand surface points per step (default: RefineConfig)')
+    r.add_argument('--optimize-wrist', action='store_true', default=None,
+                   help='also refine the wrist rotation and translation')
+    r.add_argument('--w-penetration', type=float, help='default: RefineConfig')
+    r.add_argument('--w-contact', type=float, help='default: RefineConfig')
     r.add_argument('--no-simulation', action='store_true',
                    help='skip the pybullet simulation displacement (faster)')
     r.add_argument('--seed', type=int, default=0)
@@ -121,8 +126,10 @@ def _eval_refine(args) -> int:
     torch.set_num_threads(args.threads)
     model = SDFObjectModel(args.weights or SHIPPED_WEIGHTS)
     config = replace_fields(RefineConfig(), iterations=args.iterations, lr=args.lr,
-                            max_points=args.max_points)
-    evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, args.level,
+                            max_points=args.max_points, optimize_wrist=args.optimize_wrist,
+                            w_penetration=args.w_penetration, w_contact=args.w_contact)
+    level = args.level if args.level == 'mediapipe' else float(args.level)
+    evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, level,
                         config=config, seed=args.seed, simulate=not args.no_simulation)
     print((args.out / 'refine_report.md').read_text())
     return 0

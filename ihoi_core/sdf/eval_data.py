@@ -50,6 +50,11 @@ def load_eval_samples(data_dir: Path, split: str, max_samples: int,
                                       Pose(s.articulation.astype(np.float32),
                                            float(s.hand_scale), c_T_w),
                                       mp, c_surface, str(s.object_id), str(s.family)))
+    return random_subset(samples, max_samples, rng)
+
+
+def random_subset(samples: list, max_samples: int, rng: np.random.Generator) -> list:
+    """Up to max_samples of samples, a random subset (in their order) if there are more."""
     if len(samples) > max_samples:
         keep = np.sort(rng.choice(len(samples), max_samples, replace=False))
         samples = [samples[i] for i in keep]

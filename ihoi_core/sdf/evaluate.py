@@ -7,6 +7,13 @@ method), and 'mediapipe' (the MediaPipe fit itself, on the samples where MediaPi
 Failures (no mesh) count as F = 0 and are left out of the Chamfer and intersection means; their
 rate is reported. Intersection volume is between the hand mesh in the conditioning pose and the
 predicted object: the plausibility of what the system outputs.
+
+Two frames are scored. The camera frame is the headline: it is what a robot receives, and the
+estimator's wrist error (mostly depth, ~11 cm RMS at 1x) moves the object with the hand. The wrist
+frame is the protocol of the paper's released code: the prediction in the conditioning hand's
+wrist frame against the truth in the true hand's wrist frame (metres, no rescaling), so that the
+wrist's rigid pose error cancels and only the articulation and hand-scale errors remain. Under the
+true pose the two frames give the same figures.
 """
 from __future__ import annotations
 
@@ -18,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ihoi_core.sdf.baseline import primitive_mesh
-from ihoi_core.sdf.eval_data import EvalSample, hand_result, load_eval_samples
+from ihoi_core.sdf.eval_data import EvalSample, hand_result, load_eval_samples, random_subset
 from ihoi_core.sdf.metrics import intersection_volume_cm3, point_metrics, sample_surface
 from ihoi_core.sdf.noise import PoseNoise, measure_estimator_error, noisy_pose
 from ihoi_core.sdf.object_model import SDFObjectModel
@@ -26,7 +33,8 @@ from ihoi_core.sdf.progress import ProgressBar
 
 CONDITIONS = ('true', 'noise0.5', 'noise1', 'noise1.5', 'mediapipe')
 NOISE_LEVELS = {'true': 0.0, 'noise0.5': 0.5, 'noise1': 1.0, 'noise1.5': 1.5}
-METRICS = ('f5', 'f10', 'chamfer_mm', 'intersection_cm3')
+METRICS = ('f5', 'f10', 'chamfer_mm', 'intersection_cm3', 'wrist_f5', 'wrist_f10',
+           'wrist_chamfer_mm')
 SURFACE_POINTS = 10000
 BASELINE = 'primitive'
 
@@ -40,17 +48,30 @@ def condition_pose(sample: EvalSample, index: int, condition: str, noise: PoseNo
     return noisy_pose(sample.true_pose, noise, level, rng)
 
 
+def to_wrist(c_points: np.ndarray, c_T_w: np.ndarray) -> np.ndarray:
+    """Camera-frame points (N, 3) in the wrist frame of the pose c_T_w (rigid, metres)."""
+    return (c_points - c_T_w[:3, 3]) @ c_T_w[:3, :3]
+
+
 def score_mesh(c_verts: np.ndarray | None, faces: np.ndarray | None, sample: EvalSample,
-               hand_verts: np.ndarray, hand_faces: np.ndarray,
-               rng: np.random.Generator) -> dict[str, float]:
-    """The metrics of one predicted mesh (None = no mesh: F = 0, the rest NaN)."""
+               hand_verts: np.ndarray, hand_faces: np.ndarray, rng: np.random.Generator,
+               c_T_w_condition: np.ndarray | None = None) -> dict[str, float]:
+    """The metrics of one predicted mesh (None = no mesh: F = 0, the rest NaN).
+    c_T_w_condition: the conditioning hand's wrist pose, for the wrist-frame metrics (omitted:
+    the true pose, so they equal the camera-frame ones)."""
     if c_verts is None or len(faces) == 0:
         return {'f5': 0.0, 'f10': 0.0, 'chamfer_mm': float('nan'),
-                'intersection_cm3': float('nan'), 'has_mesh': 0.0}
+                'intersection_cm3': float('nan'), 'wrist_f5': 0.0, 'wrist_f10': 0.0,
+                'wrist_chamfer_mm': float('nan'), 'has_mesh': 0.0}
     true = sample.c_surface
     if len(true) > SURFACE_POINTS:
         true = true[rng.choice(len(true), SURFACE_POINTS, replace=False)]
-    out = point_metrics(sample_surface(c_verts, faces, SURFACE_POINTS, rng), true)
+    pred = sample_surface(c_verts, faces, SURFACE_POINTS, rng)
+    out = point_metrics(pred, true)
+    c_T_w_true = sample.true_pose.c_T_w
+    c_T_w_condition = c_T_w_true if c_T_w_condition is None else c_T_w_condition
+    wrist = point_metrics(to_wrist(pred, c_T_w_condition), to_wrist(true, c_T_w_true))
+    out.update({f'wrist_{k}': v for k, v in wrist.items()})
     out['intersection_cm3'] = intersection_volume_cm3(hand_verts, hand_faces,
                                                       c_verts.astype(np.float64), faces)
     out['has_mesh'] = 1.0
@@ -100,7 +121,7 @@ def score_sample(index: int, sample: EvalSample, models: dict[str, SDFObjectMode
                 c_verts, faces = (mesh.c_vertices, mesh.faces) if mesh else (None, None)
             ms = (time.perf_counter() - start) * 1000.0
             scores = score_mesh(c_verts, faces, sample, hand.c_mesh_vertices, hand.mesh_faces,
-                                rng)
+                                rng, pose.c_T_w)
             records.append({'sample': index, 'object_id': sample.object_id,
                             'family': sample.family, 'condition': condition, 'method': method,
                             'status': status, 'ms': ms, **scores})
@@ -158,7 +179,7 @@ def evaluate_split(samples: list[EvalSample], models: dict[str, SDFObjectModel],
 
 def summarize(records: list[dict], seed: int) -> dict:
     """{condition: {method: {metric: {'mean', 'ci95'}, 'no_mesh_rate', 'count', 'median_ms'}}}
-    plus paired F5 ratios of 'ours' to each other method."""
+    plus paired F5 ratios of 'ours' to each other method, in both frames."""
     rng = np.random.default_rng(seed)
     out: dict = {}
     conditions = sorted({r['condition'] for r in records}, key=CONDITIONS.index)
@@ -176,14 +197,15 @@ def summarize(records: list[dict], seed: int) -> dict:
                 entry[m] = {'mean': mean, 'ci95': [lo, hi]}
             out[condition][method] = entry
         if 'ours' in methods:
-            ours = np.array([r['f5'] for r in rows if r['method'] == 'ours'])
-            ratios = {}
-            for method in methods:
-                if method != 'ours':
-                    other = np.array([r['f5'] for r in rows if r['method'] == method])
-                    ratio, lo, hi = bootstrap_ratio(ours, other, rng)
-                    ratios[method] = {'ratio': ratio, 'ci95': [lo, hi]}
-            out[condition]['f5_ratio_ours_to'] = ratios
+            for metric in ('f5', 'wrist_f5'):
+                ours = np.array([r[metric] for r in rows if r['method'] == 'ours'])
+                ratios = {}
+                for method in methods:
+                    if method != 'ours':
+                        other = np.array([r[metric] for r in rows if r['method'] == method])
+                        ratio, lo, hi = bootstrap_ratio(ours, other, rng)
+                        ratios[method] = {'ratio': ratio, 'ci95': [lo, hi]}
+                out[condition][f'{metric}_ratio_ours_to'] = ratios
     return out
 
 
@@ -200,10 +222,13 @@ def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], s
     per_sample = {}
     noise = None
     for split in splits:
-        samples = load_eval_samples(data_dir, split, max_samples, np.random.default_rng(seed))
-        if not samples:
+        everything = load_eval_samples(data_dir, split, 10 ** 9, np.random.default_rng(seed))
+        if not everything:
             raise ValueError(f'split {split!r} of {data_dir} has no samples')
-        noise = noise or _noise_model(samples)  # measured on the first split, used for all
+        # Measured on the whole first split (not the subset scored), used for all splits.
+        noise = noise or _noise_model(everything)
+        samples = random_subset(everything, max_samples, np.random.default_rng(seed))
+        del everything
         log(f'{split}: {len(samples)} samples of {len({s.object_id for s in samples})} objects; '
             f'pose noise {noise.source}')
         records, meshes = evaluate_split(samples, models, conditions, noise, seed,

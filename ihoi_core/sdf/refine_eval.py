@@ -2,9 +2,11 @@
 test-time refinement (refine.py), under a noisy hand pose.
 
 Per sample: the conditioning pose is the true pose with Gaussian noise at `level` x the measured
-MediaPipe-fit error (noise.py); the 2D keypoints the refinement keeps the hand on are the true
-keypoints plus `keypoint_sigma_px` of pixel noise (MediaPipe's measured error on the renders is
-4-5 px). Reported before and after, means with bootstrap 95% intervals:
+MediaPipe-fit error (noise.py), or with level 'mediapipe' MediaPipe's own fit. The 2D keypoints
+the refinement keeps the hand on are the true keypoints plus `keypoint_sigma_px` of pixel noise
+(MediaPipe's measured error on the renders is 4-5 px). The synthetic noise does not agree with
+those keypoints, so the keypoint term alone corrects part of it; MediaPipe's fit already agrees
+with them (it was fitted to them), the harder and more realistic case. Reported before and after, means with bootstrap 95% intervals:
 - EPE: mean 3D keypoint error against the true hand, camera frame, mm;
 - intersection volume between the hand and the predicted object, cm^3;
 - contact ratio: share of samples where the hand touches or enters the predicted object
@@ -28,11 +30,12 @@ import torch
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.refine import RefineConfig, refine_hand
 from ihoi_core.sdf.dataset import Pose
-from ihoi_core.sdf.eval_data import hand_result, load_eval_samples
+from ihoi_core.sdf.eval_data import hand_result, load_eval_samples, random_subset
 from ihoi_core.sdf.evaluate import _noise_model, bootstrap_mean, condition_pose, score_mesh
 from ihoi_core.sdf.object_model import SDFObjectModel
 from ihoi_core.sdf.progress import ProgressBar
-from ihoi_core.sdf.simulation import simulation_displacement_mm
+from ihoi_core.sdf.simulation import (FREE_FALL_MM, FRICTION, MASS_KG, STEPS,
+                                      simulation_displacement_mm)
 from ihoi_core.types import CameraIntrinsics
 
 PICTURE_SAMPLES = 4
@@ -47,12 +50,15 @@ def _contact(hand_c_verts: np.ndarray, sdf_fn) -> bool:
 
 
 def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, split: str,
-                        max_samples: int, level: float = 1.0, keypoint_sigma_px: float = 4.0,
-                        config: RefineConfig = RefineConfig(), seed: int = 0,
-                        simulate: bool = True) -> dict:
-    samples = load_eval_samples(data_dir, split, max_samples, np.random.default_rng(seed))
-    noise = _noise_model(samples)
-    condition = {0.5: 'noise0.5', 1.0: 'noise1', 1.5: 'noise1.5'}[level]
+                        max_samples: int, level: float | str = 1.0,
+                        keypoint_sigma_px: float = 4.0, config: RefineConfig = RefineConfig(),
+                        seed: int = 0, simulate: bool = True) -> dict:
+    """level: 0.5, 1.0 or 1.5 (synthetic pose noise) or 'mediapipe' (the MediaPipe fits, on the
+    samples where MediaPipe found the hand)."""
+    everything = load_eval_samples(data_dir, split, 10 ** 9, np.random.default_rng(seed))
+    noise = _noise_model(everything)  # measured on the whole split, as `ihoi eval` does
+    samples = random_subset(everything, max_samples, np.random.default_rng(seed))
+    condition = {0.5: 'noise0.5', 1.0: 'noise1', 1.5: 'noise1.5', 'mediapipe': 'mediapipe'}[level]
     mesh = hand_mesh()
     rows, picture = [], []
     bar = ProgressBar(len(samples))
@@ -61,6 +67,9 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
         intr = sample.intrinsics
         true_hand = hand_result(sample.true_pose, K)
         pose = condition_pose(sample, i, condition, noise, seed)
+        if pose is None:  # no MediaPipe fit
+            bar.update(i + 1)
+            continue
         hand0 = hand_result(pose, K)
         rng = np.random.default_rng([seed, i, 11])
         hand0.keypoints_2d = true_hand.keypoints_2d + rng.normal(0, keypoint_sigma_px, (21, 2))
@@ -84,7 +93,7 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
             epe = np.linalg.norm(hand.c_keypoints - true_hand.c_keypoints, axis=1).mean() * 1e3
             scores = score_mesh(obj.c_vertices if obj else None, obj.faces if obj else None,
                                 sample, hand.c_mesh_vertices, hand.mesh_faces,
-                                np.random.default_rng([seed, i, 7]))
+                                np.random.default_rng([seed, i, 7]), hand.c_T_w)
             sim = (simulation_displacement_mm(hand.c_mesh_vertices, hand.mesh_faces,
                                               obj.c_vertices, obj.faces)
                    if obj is not None and simulate else float('nan'))
@@ -134,7 +143,8 @@ def _before_after_row(sample, intr: CameraIntrinsics, hand0, mesh0, hand1, mesh1
 
 def summarize_refinement(rows: list[dict], seed: int) -> dict:
     rng = np.random.default_rng(seed)
-    metrics = ('epe_mm', 'intersection_cm3', 'contact', 'f5', 'f10', 'chamfer_mm', 'sim_mm')
+    metrics = ('epe_mm', 'intersection_cm3', 'contact', 'f5', 'f10', 'chamfer_mm', 'wrist_f5',
+               'wrist_f10', 'sim_mm')
     table = {tag: {m: bootstrap_mean(np.array([r[tag][m] for r in rows], float), rng)
                    for m in metrics} for tag in ('before', 'after')}
     sim_median = {tag: float(np.nanmedian([r[tag]['sim_mm'] for r in rows]))
@@ -147,11 +157,13 @@ def summarize_refinement(rows: list[dict], seed: int) -> dict:
 
 
 def markdown(report: dict) -> str:
-    lines = [f"# Test-time refinement: {report['split']}, {report['evaluated']} samples, "
-             f"pose noise {report['level']}x ({report['noise_source']})", '',
-             '| | EPE mm | IV cm³ | contact ratio | F@5mm | F@10mm | CD mm | sim. displacement '
-             'mm (mean) | sim. displacement mm (median) |',
-             '|---|---|---|---|---|---|---|---|---|']
+    pose = ("conditioned on the MediaPipe fits" if report['level'] == 'mediapipe' else
+            f"pose noise {report['level']}x ({report['noise_source']})")
+    lines = [f"# Test-time refinement: {report['split']}, {report['evaluated']} samples, {pose}",
+             '',
+             '| | EPE mm | IV cm³ | contact ratio | F@5mm | F@10mm | CD mm | wrist F@5mm | '
+             'wrist F@10mm | sim. displacement mm (mean) | sim. displacement mm (median) |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for tag in ('before', 'after'):
         cells = [f'{m:.3f} [{lo:.3f}, {hi:.3f}]' for m, lo, hi in report['table'][tag].values()]
         median = report['sim_median_mm'][tag]
@@ -159,6 +171,9 @@ def markdown(report: dict) -> str:
         lines.append(f'| {tag} | ' + ' | '.join(cells) + ' |')
     lines += ['', f"Median added time: refinement {report['median_refine_ms']:.0f} ms + "
               f"object recomputed once {report['median_recompute_ms']:.0f} ms.",
-              'Simulation: hand fixed, object convex hull at 500 kg/m³, gravity along camera +y '
-              'for 1 s at 240 Hz, friction 0.8 (ihoi_core/sdf/simulation.py).']
+              'Wrist F-scores: the object in its hand\'s wrist frame against the truth in the '
+              'true wrist frame (evaluate.py).',
+              f'Simulation: hand fixed, object convex hull of {MASS_KG:g} kg, gravity along '
+              f'camera +y for {STEPS} steps of 1/240 s, friction {FRICTION:g} (prior work\'s '
+              f'settings, ihoi_core/sdf/simulation.py); free fall is {FREE_FALL_MM:.0f} mm.']
     return '\n'.join(lines) + '\n'

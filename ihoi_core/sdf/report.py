@@ -11,12 +11,14 @@ from ihoi_core.overlay import HAND_COLOR, OBJECT_COLOR, render_mesh
 from ihoi_core.types import CameraIntrinsics
 
 _LABELS = {'f5': 'F@5mm ↑', 'f10': 'F@10mm ↑', 'chamfer_mm': 'CD mm ↓',
-           'intersection_cm3': 'IV cm³ ↓'}
+           'intersection_cm3': 'IV cm³ ↓', 'wrist_f5': 'wrist F@5mm ↑',
+           'wrist_f10': 'wrist F@10mm ↑'}
+_RATIOS = {'f5_ratio_ours_to': 'F5 of ours / other', 'wrist_f5_ratio_ours_to': 'wrist-frame F5'}
 
 
 def _cell(entry: dict, metric: str) -> str:
     m = entry[metric]
-    digits = 3 if metric.startswith('f') else 2
+    digits = 3 if 'f5' in metric or 'f10' in metric else 2
     return f"{m['mean']:.{digits}f} [{m['ci95'][0]:.{digits}f}, {m['ci95'][1]:.{digits}f}]"
 
 
@@ -25,7 +27,9 @@ def write_markdown(report: dict, path: Path) -> None:
     lines = ['# Object reconstruction', '',
              'Means with bootstrap 95% intervals. CD: symmetric mean of unsquared nearest-'
              'neighbour distances (mm); IV: hand/object intersection volume; F = 0 when no mesh.',
-             '']
+             'All in the camera frame except the wrist columns: prediction in the conditioning '
+             "hand's wrist frame against the truth in the true hand's (the paper's code's "
+             'protocol; the wrist pose error cancels).', '']
     for split, data in report['splits'].items():
         noise = data['noise_model']
         lines += [f"## {split}: {data['num_samples']} samples, {data['num_objects']} objects, "
@@ -35,46 +39,52 @@ def write_markdown(report: dict, path: Path) -> None:
                       '| method | ' + ' | '.join(_LABELS.values()) + ' | no mesh | ms |',
                       '|---|' + '---|' * (len(_LABELS) + 2)]
             for method, entry in methods.items():
-                if method == 'f5_ratio_ours_to':
+                if method in _RATIOS:
                     continue
                 cells = [_cell(entry, m) for m in _LABELS]
                 lines.append(f'| {method} | ' + ' | '.join(cells) +
                              f" | {entry['no_mesh_rate']:.1%} | {entry['median_ms']:.0f} |")
-            ratios = methods.get('f5_ratio_ours_to', {})
-            if ratios:
-                lines += ['', 'F5 of ours / other (paired bootstrap 95%): ' + ', '.join(
-                    f"{m} {r['ratio']:.2f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]"
-                    for m, r in ratios.items())]
+            for key, title in _RATIOS.items():
+                ratios = methods.get(key, {})
+                if ratios:
+                    lines += ['', f'{title} (paired bootstrap 95%): ' + ', '.join(
+                        f"{m} {r['ratio']:.2f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]"
+                        for m, r in ratios.items())]
             lines.append('')
     path.write_text('\n'.join(lines) + '\n')
 
 
 def write_robustness_plot(report: dict, path: Path) -> None:
-    """F5 versus the pose-noise level, one line per method (error bars: 95% intervals)."""
+    """F5 versus the pose-noise level, one line per method (error bars: 95% intervals); one
+    column per split, rows: camera frame, wrist frame."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     levels = {'true': 0.0, 'noise0.5': 0.5, 'noise1': 1.0, 'noise1.5': 1.5}
     splits = report['splits']
-    fig, axes = plt.subplots(1, len(splits), figsize=(5 * len(splits), 3.8), squeeze=False)
-    for ax, (split, data) in zip(axes[0], splits.items()):
+    frames = {'f5': 'camera frame', 'wrist_f5': 'wrist frame'}
+    fig, axes = plt.subplots(len(frames), len(splits), figsize=(5 * len(splits), 7.2),
+                             squeeze=False)
+    for col, (split, data) in enumerate(splits.items()):
         results = data['results']
-        for method in report['methods']:
-            xs, ys, lo, hi = [], [], [], []
-            for cond, level in levels.items():
-                if cond in results and method in results[cond]:
-                    m = results[cond][method]['f5']
-                    xs.append(level)
-                    ys.append(m['mean'])
-                    lo.append(m['mean'] - m['ci95'][0])
-                    hi.append(m['ci95'][1] - m['mean'])
-            if xs:
-                ax.errorbar(xs, ys, yerr=[lo, hi], marker='o', capsize=3, label=method)
-        ax.set_xlabel('hand-pose noise (x MediaPipe-fit error)')
-        ax.set_ylabel('F-score @ 5 mm')
-        ax.set_title(split)
-        ax.grid(True, alpha=0.3)
-        ax.legend()
+        for row, (metric, frame) in enumerate(frames.items()):
+            ax = axes[row, col]
+            for method in report['methods']:
+                xs, ys, lo, hi = [], [], [], []
+                for cond, level in levels.items():
+                    if cond in results and metric in results[cond].get(method, {}):
+                        m = results[cond][method][metric]
+                        xs.append(level)
+                        ys.append(m['mean'])
+                        lo.append(m['mean'] - m['ci95'][0])
+                        hi.append(m['ci95'][1] - m['mean'])
+                if xs:
+                    ax.errorbar(xs, ys, yerr=[lo, hi], marker='o', capsize=3, label=method)
+            ax.set_xlabel('hand-pose noise (x MediaPipe-fit error)')
+            ax.set_ylabel('F-score @ 5 mm')
+            ax.set_title(f'{split}, {frame}')
+            ax.grid(True, alpha=0.3)
+            ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

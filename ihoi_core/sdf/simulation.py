@@ -3,33 +3,40 @@ Hasson et al. 2019): hold the hand fixed, let the reconstructed object move unde
 fixed time, and report how far its centre of mass travels. A stable grasp barely moves it;
 an object that the hand does not touch falls; one that intersects the hand is pushed out.
 
-Setup (pybullet, headless, one fresh physics client per call, all in the camera frame, metres):
+Setup (pybullet, headless, one fresh physics client per call, all in the camera frame, metres),
+with the parameters of Hasson et al.'s released simulation (obman_train, simulate.py):
 - hand: a static body (mass 0) whose collision shape is the posed hand mesh as a concave
-  triangle mesh;
-- object: a dynamic body, the convex hull of the predicted mesh (pybullet collides moving
-  meshes as convex hulls, as prior work's convex decompositions approximate), density
-  DENSITY_KG_M3, so the mass follows the hull's volume; its centre of mass is the hull's centroid;
+  triangle mesh; friction FRICTION, restitution 0;
+- object: a dynamic body of MASS_KG, friction FRICTION, restitution OBJECT_RESTITUTION, whose
+  collision shape is the convex hull of the predicted mesh (prior work uses a V-HACD convex
+  decomposition; the hull fills concavities such as a mug's handle); its centre of mass is the
+  hull's centroid;
 - gravity GRAVITY_M_S2 along the camera's +y axis (image down, a level camera);
-- lateral friction FRICTION for both bodies, no restitution;
-- time step TIME_STEP_S for DURATION_S; the result is |c(t_end) - c(0)| in mm.
-Free fall for 1 s moves an object 4.9 m, so means are dominated by the dropped objects; report
-medians beside them.
+- STEPS steps of TIME_STEP_S (0.146 s), SOLVER_ITERATIONS solver iterations; the result is
+  |c(end) - c(0)| in mm. Free fall over that time is FREE_FALL_MM (107 mm), the ceiling of an
+  object that the hand does not hold.
+An earlier version simulated 1 s with friction 0.8: then even the true objects in the true hands
+of our synthetic grasps fell (median 4.4 m over 40 test samples; they rest on the fingers
+without squeezing forces), so the metric could not tell grasps apart.
 """
 from __future__ import annotations
 
 import numpy as np
 
-DENSITY_KG_M3 = 500.0
-GRAVITY_M_S2 = 9.81
-FRICTION = 0.8
+MASS_KG = 1.0
+GRAVITY_M_S2 = 9.8
+FRICTION = 3.0
+OBJECT_RESTITUTION = 0.5
 TIME_STEP_S = 1.0 / 240.0
-DURATION_S = 1.0
-MIN_MASS_KG = 1e-3
+STEPS = 35
+SOLVER_ITERATIONS = 150
+# Semi-implicit Euler: v_k = k g dt, x_n = sum_k v_k dt = g dt^2 n (n + 1) / 2.
+FREE_FALL_MM = 1000.0 * GRAVITY_M_S2 * TIME_STEP_S ** 2 * STEPS * (STEPS + 1) / 2
 
 
 def simulation_displacement_mm(hand_c_verts: np.ndarray, hand_faces: np.ndarray,
                                object_c_verts: np.ndarray, object_faces: np.ndarray) -> float:
-    """Displacement (mm) of the object's centre after DURATION_S of gravity, the hand fixed.
+    """Displacement (mm) of the object's centre after STEPS steps of gravity, the hand fixed.
 
     hand_c_verts (V, 3), hand_faces (F, 3), object_c_verts (U, 3), object_faces (G, 3):
     camera-frame metres. NaN if the object mesh has no volume.
@@ -45,7 +52,9 @@ def simulation_displacement_mm(hand_c_verts: np.ndarray, hand_faces: np.ndarray,
     client = pb.connect(pb.DIRECT)
     try:
         pb.setGravity(0.0, GRAVITY_M_S2, 0.0, physicsClientId=client)
-        pb.setTimeStep(TIME_STEP_S, physicsClientId=client)
+        pb.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP_S,
+                                     numSolverIterations=SOLVER_ITERATIONS,
+                                     physicsClientId=client)
         hand_shape = pb.createCollisionShape(
             pb.GEOM_MESH, vertices=np.asarray(hand_c_verts, np.float64).tolist(),
             indices=np.asarray(hand_faces, np.int64).ravel().tolist(),
@@ -53,13 +62,13 @@ def simulation_displacement_mm(hand_c_verts: np.ndarray, hand_faces: np.ndarray,
         hand = pb.createMultiBody(0.0, hand_shape, physicsClientId=client)
         object_shape = pb.createCollisionShape(
             pb.GEOM_MESH, vertices=(hull.vertices - centre).tolist(), physicsClientId=client)
-        mass = max(DENSITY_KG_M3 * float(hull.volume), MIN_MASS_KG)
-        body = pb.createMultiBody(mass, object_shape, basePosition=centre.tolist(),
+        body = pb.createMultiBody(MASS_KG, object_shape, basePosition=centre.tolist(),
                                   physicsClientId=client)
-        for b in (hand, body):
-            pb.changeDynamics(b, -1, lateralFriction=FRICTION, restitution=0.0,
-                              physicsClientId=client)
-        for _ in range(int(round(DURATION_S / TIME_STEP_S))):
+        pb.changeDynamics(hand, -1, lateralFriction=FRICTION, restitution=0.0,
+                          physicsClientId=client)
+        pb.changeDynamics(body, -1, lateralFriction=FRICTION, restitution=OBJECT_RESTITUTION,
+                          physicsClientId=client)
+        for _ in range(STEPS):
             pb.stepSimulation(physicsClientId=client)
         end, _ = pb.getBasePositionAndOrientation(body, physicsClientId=client)
     finally:
