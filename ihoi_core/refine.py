@@ -29,18 +29,26 @@ SdfFn = Callable[[torch.Tensor], torch.Tensor]  # (N, 3) camera-frame metres -> 
 class RefineConfig:
     """Settings of the refinement."""
 
-    # 6 steps of 0.06 (not 20 of 0.02): on 30 test images at noise 1x, intersection volume
-    # 0.69 -> 0.28 cm³ versus 0.42 cm³ and keypoint error 124 -> 114 mm either way, in 30% of
-    # the time (`ihoi eval-refine ... --iterations N --lr X`); with the recompute the whole
-    # refinement stays near 100 ms on 2 cores (`ihoi bench --refine`).
+    # 6 steps of 0.06 (not 20 of 0.02): on 30 test images at noise 1x the same keypoint error
+    # and a lower intersection volume in 30% of the time (`ihoi eval-refine ... --iterations N
+    # --lr X`); with the recompute the whole refinement stays near 100 ms on 2 cores
+    # (`ihoi bench --refine`).
     iterations: int = 6  # Adam steps
     lr: float = 0.06  # Adam step size of the articulation and the wrist rotation, radians
     lr_translation_m: float = 0.005  # Adam step size of the wrist translation, metres
     tau_m: float = 0.01  # contact points nearer than this to the object are pulled onto it
     epsilon_m: float = 0.001  # contact margin: a gap this small counts as touching
-    w_penetration: float = 1.0  # weight of the penetration term (per mm of depth)
+    # The predicted field is shallow where fingers overlap the object (1-2 mm deep over many
+    # vertices), so at weight 1 the keypoint term dominated and intersection rose against the
+    # fixed field. `ihoi eval-refine --level 1.0 --max-samples 150`, intersection volume cm³
+    # and object F@5 before -> after (with the recompute):
+    #   penetration 1, keypoints 1: 1.15 -> 1.01, 0.056 -> 0.048 (150 scored)
+    #   penetration 100, keypoints 1: 1.10 -> 0.65, 0.057 -> 0.049 (146 scored: 4 hands were
+    #   later refused as too near the camera)
+    #   penetration 30, keypoints 0.3: 1.10 -> 0.74, 0.057 -> 0.053 (146; the defaults)
+    w_penetration: float = 30.0  # weight of the penetration term (per mm of depth)
     w_contact: float = 0.5  # weight of the contact term (per mm of gap)
-    w_keypoints: float = 1.0  # weight of the 2D keypoint term (per (5% of the hand box)^2)
+    w_keypoints: float = 0.3  # weight of the 2D keypoint term (per (5% of the hand box)^2)
     w_prior: float = 1.0  # weight of staying near the initial articulation (per rad^2)
     optimize_wrist: bool = False  # also adjust the wrist rotation and translation
     max_points: int = 1500  # hand surface points used per step (contact regions always kept)

@@ -141,3 +141,26 @@ def test_recompute_starts_afresh_when_the_surface_moved_away():
     c_centre = hand.c_T_w[:3, :3] @ w_centre + hand.c_T_w[:3, 3]
     r = np.linalg.norm(mesh.c_vertices - c_centre, axis=1)
     assert np.abs(r - 0.2 * NORM_HALF_SIZE_M).max() < 2.0 / 64 * NORM_HALF_SIZE_M
+
+
+@pytest.mark.parametrize('depth', [0.01, -0.3, float('nan')])
+def test_a_hand_at_or_behind_the_camera_gives_no_mesh_and_says_why(depth):
+    c_T_w = make_transform(np.eye(3), np.array([0.0, 0.0, depth]))
+    mesh, status = SphereModel(model=HandObjectSDF(SMALL)).reconstruct(IMAGE, INTR,
+                                                                       _hand(c_T_w=c_T_w))
+    assert mesh is None and 'nearer than' in status
+
+
+def test_a_crop_many_times_the_image_needs_no_box_sized_canvas():
+    from ihoi_core.sdf import crop
+    box = crop.CropBox(-50000, -50000, 100000)  # a 100k px box: a 30 GB canvas the direct way
+    out = crop.crop_image(IMAGE, box, 64)
+    assert out.shape == (64, 64, 3) and out[:31].max() == 0 and out[33:].max() == 0
+    # Just above the threshold both paths agree up to the footprint's rounding.
+    side = crop.MAX_SIDE_FACTOR * 320 + 64
+    box = crop.CropBox(-side // 2, -side // 2, side)
+    fast = crop.crop_image(IMAGE, box, 256).astype(int)
+    canvas = np.zeros((side, side, 3), np.uint8)
+    canvas[side // 2:side // 2 + 240, side // 2:side // 2 + 320] = IMAGE
+    slow = crop.cv2.resize(canvas, (256, 256), interpolation=crop.cv2.INTER_AREA).astype(int)
+    assert np.abs(fast.sum() - slow.sum()) < 0.5 * slow.sum()

@@ -28,6 +28,9 @@ def register(subparsers) -> None:
     t.add_argument('--seed', type=int)
     t.add_argument('--threads', type=int)
     t.add_argument('--checkpoint-every', type=int)
+    t.add_argument('--articulation-jitter', type=float,
+                   help='Gaussian noise on each articulation parameter, radians '
+                   '(default AugmentConfig.articulation_sigma_rad)')
     t.add_argument('--no-resume', action='store_true', help='start over even if a checkpoint '
                    'exists (it is overwritten)')
     t.set_defaults(func=_train)
@@ -71,6 +74,7 @@ def register(subparsers) -> None:
                    help='also refine the wrist rotation and translation')
     r.add_argument('--w-penetration', type=float, help='default: RefineConfig')
     r.add_argument('--w-contact', type=float, help='default: RefineConfig')
+    r.add_argument('--w-keypoints', type=float, help='default: RefineConfig')
     r.add_argument('--no-simulation', action='store_true',
                    help='skip the pybullet simulation displacement (faster)')
     r.add_argument('--seed', type=int, default=0)
@@ -84,7 +88,8 @@ def _train(args) -> int:
     cfg = replace_fields(TrainConfig(), iterations=args.iterations, minutes=args.minutes,
                          batch_size=args.batch_size, points_per_sample=args.points,
                          learning_rate=args.lr, seed=args.seed, threads=args.threads,
-                         checkpoint_every=args.checkpoint_every)
+                         checkpoint_every=args.checkpoint_every,
+                         **{'augment.articulation_sigma_rad': args.articulation_jitter})
     model_cfg = replace(ModelConfig(), conditioning=args.conditioning)
     latest = train(args.data, args.out, model_cfg, cfg, resume=not args.no_resume)
     export_weights(latest, args.out / 'weights.pt')
@@ -127,7 +132,8 @@ def _eval_refine(args) -> int:
     model = SDFObjectModel(args.weights or SHIPPED_WEIGHTS)
     config = replace_fields(RefineConfig(), iterations=args.iterations, lr=args.lr,
                             max_points=args.max_points, optimize_wrist=args.optimize_wrist,
-                            w_penetration=args.w_penetration, w_contact=args.w_contact)
+                            w_penetration=args.w_penetration, w_contact=args.w_contact,
+                            w_keypoints=args.w_keypoints)
     level = args.level if args.level == 'mediapipe' else float(args.level)
     evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, level,
                         config=config, seed=args.seed, simulate=not args.no_simulation)

@@ -14,6 +14,9 @@ import cv2
 import numpy as np
 
 
+MAX_SIDE_FACTOR = 16  # crop sides beyond this many image sides skip the canvas (memory)
+
+
 @dataclass(frozen=True)
 class CropBox:
     """A square box of whole pixels in the full image: columns [x0, x0 + side), same for rows."""
@@ -39,6 +42,8 @@ def box_around(uv: np.ndarray, crop_scale: float, min_side: int = 16,
 def crop_image(image: np.ndarray, box: CropBox, size: int) -> np.ndarray:
     """(H, W, C) uint8 -> (size, size, C): the box, zero outside the image, resized."""
     h, w = image.shape[:2]
+    if box.side > MAX_SIDE_FACTOR * max(h, w):
+        return _crop_huge_box(image, box, size)
     canvas = np.zeros((box.side, box.side) + image.shape[2:], image.dtype)
     sx0, sy0 = max(box.x0, 0), max(box.y0, 0)
     sx1, sy1 = min(box.x0 + box.side, w), min(box.y0 + box.side, h)
@@ -46,6 +51,23 @@ def crop_image(image: np.ndarray, box: CropBox, size: int) -> np.ndarray:
         canvas[sy0 - box.y0:sy1 - box.y0, sx0 - box.x0:sx1 - box.x0] = image[sy0:sy1, sx0:sx1]
     interp = cv2.INTER_AREA if box.side > size else cv2.INTER_LINEAR
     return cv2.resize(canvas, (size, size), interpolation=interp)
+
+
+def _crop_huge_box(image: np.ndarray, box: CropBox, size: int) -> np.ndarray:
+    """crop_image for a box many times the image (a hand fitted next to the camera): the image
+    is shrunk straight into its place in the output instead of through a box-sized canvas, which
+    could take gigabytes. Equal to crop_image up to the rounding of the image's footprint."""
+    h, w = image.shape[:2]
+    out = np.zeros((size, size) + image.shape[2:], image.dtype)
+    s = size / box.side
+    sx0, sy0 = max(box.x0, 0), max(box.y0, 0)
+    sx1, sy1 = min(box.x0 + box.side, w), min(box.y0 + box.side, h)
+    u0, v0 = int(round((sx0 - box.x0) * s)), int(round((sy0 - box.y0) * s))
+    u1, v1 = int(round((sx1 - box.x0) * s)), int(round((sy1 - box.y0) * s))
+    if sx1 > sx0 and sy1 > sy0 and u1 > u0 and v1 > v0:
+        out[v0:v1, u0:u1] = cv2.resize(image[sy0:sy1, sx0:sx1], (u1 - u0, v1 - v0),
+                                       interpolation=cv2.INTER_AREA)
+    return out
 
 
 def crop_intrinsics(K: np.ndarray, box: CropBox, size: int) -> np.ndarray:

@@ -118,13 +118,18 @@ def to_hand_frame(n_points: np.ndarray, true_c_T_w: np.ndarray, c_T_w: np.ndarra
     return ((w_points @ w_T_true[:3, :3].T + w_T_true[:3, 3]) - NORM_CENTER_W) / NORM_HALF_SIZE_M
 
 
-def model_keypoints_uv(poses: list[Pose], Ks: list[np.ndarray]) -> list[np.ndarray]:
-    """(21, 2) pixels per pose: the hand model's keypoints projected with its K (one FK call)."""
+def model_keypoints_c(poses: list[Pose]) -> list[np.ndarray]:
+    """(21, 3) camera-frame metres per pose: the hand model's keypoints (one FK call)."""
     art = torch.as_tensor(np.stack([p.articulation for p in poses]), dtype=torch.float64)
     scale = torch.as_tensor([p.scale for p in poses], dtype=torch.float64)
     _, w_keypoints = forward_kinematics(art, scale)
-    return [project(K, w_kp @ p.c_T_w[:3, :3].T + p.c_T_w[:3, 3])
-            for p, K, w_kp in zip(poses, Ks, w_keypoints.numpy())]
+    return [w_kp @ p.c_T_w[:3, :3].T + p.c_T_w[:3, 3]
+            for p, w_kp in zip(poses, w_keypoints.numpy())]
+
+
+def model_keypoints_uv(poses: list[Pose], Ks: list[np.ndarray]) -> list[np.ndarray]:
+    """(21, 2) pixels per pose: the hand model's keypoints projected with its K."""
+    return [project(K, c_kp) for K, c_kp in zip(Ks, model_keypoints_c(poses))]
 
 
 def hand_crop(image: np.ndarray, K: np.ndarray, pose: Pose, crop_size: int, crop_scale: float,

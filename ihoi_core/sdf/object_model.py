@@ -20,11 +20,14 @@ from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.object_loading import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
-from ihoi_core.sdf.dataset import Pose, hand_crop
+from ihoi_core.sdf.dataset import Pose, hand_crop, model_keypoints_c
 from ihoi_core.sdf.meshing import mesh_from_grid, sparse_grid, update_grid
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF, ImageFeatures
 from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh
 
+# A hand whose keypoints come nearer the camera plane than this (or lie behind it) has no
+# usable crop: its projection is huge or undefined. Such fits happen with broken estimates.
+MIN_HAND_DEPTH_M = 0.05
 _MIRROR_CAMERA = np.diag([-1.0, 1.0, 1.0])
 _MIRROR_WRIST = np.diag([1.0, 1.0, -1.0])
 
@@ -128,6 +131,10 @@ class SDFObjectModel:
         test-time refinement: its image features are reused with the new hand, and the field is
         re-evaluated only at its surface (meshing.update_grid)."""
         cfg = self.config
+        depth = float(model_keypoints_c([right_hand_pose(hand)[0]])[0][:, 2].min())
+        if not depth >= MIN_HAND_DEPTH_M:  # also catches NaN
+            return None, (f'hand keypoints at {depth:.3f} m depth, nearer than '
+                          f'{MIN_HAND_DEPTH_M} m to the camera: no object'), None
         grid = None
         if previous is not None:
             pose, mirrored = right_hand_pose(hand)
