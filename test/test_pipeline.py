@@ -149,4 +149,10 @@ def test_refinement_moves_fingers_out_of_the_object_and_recomputes_it():
         return float(-((c_v - sphere.c_centre).norm(dim=-1) - 0.04).min())
 
     assert deepest(after) < 0.7 * deepest(before)
-    assert result.hand.reprojection_error_px < 8.0
+    # Still on the detected hand. Leaving this 9 mm deep ball moves the fingertips by about
+    # 11 px at 0.5 m; the shipped weights (penetration 30, keypoints 0.3, tuned on the learned
+    # fields, whose overlaps are 1-2 mm deep) take the hand 4 mm clear of it, 16 px from the
+    # detection (the hand is 146 px across). The old weights (1, 1) left it 5 mm inside, 2 px
+    # from the detection; this bound was 8 px then.
+    assert deepest(after) < 0.0
+    assert result.hand.reprojection_error_px < 20.0
