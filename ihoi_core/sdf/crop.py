@@ -42,26 +42,26 @@ def box_around(uv: np.ndarray, crop_scale: float, min_side: int = 16,
 def crop_image(image: np.ndarray, box: CropBox, size: int) -> np.ndarray:
     """(H, W, C) uint8 -> (size, size, C): the box, zero outside the image, resized."""
     h, w = image.shape[:2]
-    if box.side > MAX_SIDE_FACTOR * max(h, w):
-        return _crop_huge_box(image, box, size)
-    canvas = np.zeros((box.side, box.side) + image.shape[2:], image.dtype)
-    sx0, sy0 = max(box.x0, 0), max(box.y0, 0)
+    sx0, sy0 = max(box.x0, 0), max(box.y0, 0)  # the part of the box inside the image
     sx1, sy1 = min(box.x0 + box.side, w), min(box.y0 + box.side, h)
+    if box.side > MAX_SIDE_FACTOR * max(h, w):
+        return _crop_huge_box(image, box, size, (sx0, sy0, sx1, sy1))
+    canvas = np.zeros((box.side, box.side) + image.shape[2:], image.dtype)
     if sx1 > sx0 and sy1 > sy0:
         canvas[sy0 - box.y0:sy1 - box.y0, sx0 - box.x0:sx1 - box.x0] = image[sy0:sy1, sx0:sx1]
     interp = cv2.INTER_AREA if box.side > size else cv2.INTER_LINEAR
     return cv2.resize(canvas, (size, size), interpolation=interp)
 
 
-def _crop_huge_box(image: np.ndarray, box: CropBox, size: int) -> np.ndarray:
+def _crop_huge_box(image: np.ndarray, box: CropBox, size: int,
+                   inside: tuple[int, int, int, int]) -> np.ndarray:
     """crop_image for a box many times the image (a hand fitted next to the camera): the image
-    is shrunk straight into its place in the output instead of through a box-sized canvas, which
-    could take gigabytes. Equal to crop_image up to the rounding of the image's footprint."""
-    h, w = image.shape[:2]
+    part `inside` (x0, y0, x1, y1) is shrunk straight into its place in the output instead of
+    through a box-sized canvas, which could take gigabytes. Equal to crop_image up to the
+    rounding of that part's footprint."""
     out = np.zeros((size, size) + image.shape[2:], image.dtype)
     s = size / box.side
-    sx0, sy0 = max(box.x0, 0), max(box.y0, 0)
-    sx1, sy1 = min(box.x0 + box.side, w), min(box.y0 + box.side, h)
+    sx0, sy0, sx1, sy1 = inside
     u0, v0 = int(round((sx0 - box.x0) * s)), int(round((sy0 - box.y0) * s))
     u1, v1 = int(round((sx1 - box.x0) * s)), int(round((sy1 - box.y0) * s))
     if sx1 > sx0 and sy1 > sy0 and u1 > u0 and v1 > v0:

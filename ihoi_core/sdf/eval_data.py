@@ -36,9 +36,10 @@ class EvalSample:
         return CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], w, h)
 
 
-def load_eval_samples(data_dir: Path, split: str, max_samples: int,
-                      rng: np.random.Generator) -> list[EvalSample]:
-    """Up to max_samples samples of a split, a random subset if there are more."""
+def load_eval_samples(data_dir: Path, split: str, max_samples: int | None = None,
+                      rng: np.random.Generator | None = None) -> list[EvalSample]:
+    """The samples of a split; with max_samples, at most that many (a random subset drawn
+    with rng if there are more)."""
     samples = []
     for path in split_shards(data_dir, split):
         for s in read_shard(path):
@@ -50,7 +51,7 @@ def load_eval_samples(data_dir: Path, split: str, max_samples: int,
                                       Pose(s.articulation.astype(np.float32),
                                            float(s.hand_scale), c_T_w),
                                       mp, c_surface, str(s.object_id), str(s.family)))
-    return random_subset(samples, max_samples, rng)
+    return samples if max_samples is None else random_subset(samples, max_samples, rng)
 
 
 def random_subset(samples: list, max_samples: int, rng: np.random.Generator) -> list:

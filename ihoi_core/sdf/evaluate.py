@@ -55,10 +55,9 @@ def to_wrist(c_points: np.ndarray, c_T_w: np.ndarray) -> np.ndarray:
 
 def score_mesh(c_verts: np.ndarray | None, faces: np.ndarray | None, sample: EvalSample,
                hand_verts: np.ndarray, hand_faces: np.ndarray, rng: np.random.Generator,
-               c_T_w_condition: np.ndarray | None = None) -> dict[str, float]:
+               c_T_w_condition: np.ndarray) -> dict[str, float]:
     """The metrics of one predicted mesh (None = no mesh: F = 0, the rest NaN).
-    c_T_w_condition: the conditioning hand's wrist pose, for the wrist-frame metrics (omitted:
-    the true pose, so they equal the camera-frame ones)."""
+    c_T_w_condition: the conditioning hand's wrist pose, for the wrist-frame metrics."""
     if c_verts is None or len(faces) == 0:
         return {'f5': 0.0, 'f10': 0.0, 'chamfer_mm': float('nan'),
                 'intersection_cm3': float('nan'), 'wrist_f5': 0.0, 'wrist_f10': 0.0,
@@ -68,9 +67,8 @@ def score_mesh(c_verts: np.ndarray | None, faces: np.ndarray | None, sample: Eva
         true = true[rng.choice(len(true), SURFACE_POINTS, replace=False)]
     pred = sample_surface(c_verts, faces, SURFACE_POINTS, rng)
     out = point_metrics(pred, true)
-    c_T_w_true = sample.true_pose.c_T_w
-    c_T_w_condition = c_T_w_true if c_T_w_condition is None else c_T_w_condition
-    wrist = point_metrics(to_wrist(pred, c_T_w_condition), to_wrist(true, c_T_w_true))
+    wrist = point_metrics(to_wrist(pred, c_T_w_condition),
+                          to_wrist(true, sample.true_pose.c_T_w))
     out.update({f'wrist_{k}': v for k, v in wrist.items()})
     out['intersection_cm3'] = intersection_volume_cm3(hand_verts, hand_faces,
                                                       c_verts.astype(np.float64), faces)
@@ -222,7 +220,7 @@ def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], s
     per_sample = {}
     noise = None
     for split in splits:
-        everything = load_eval_samples(data_dir, split, 10 ** 9, np.random.default_rng(seed))
+        everything = load_eval_samples(data_dir, split)
         if not everything:
             raise ValueError(f'split {split!r} of {data_dir} has no samples')
         # Measured on the whole first split (not the subset scored), used for all splits.

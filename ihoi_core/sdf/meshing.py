@@ -175,30 +175,21 @@ def mesh_from_grid(grid: np.ndarray) -> tuple[Mesh | None, str]:
     return keep_large_components(*mesh), 'ok'
 
 
-def face_components(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) connected-component label of each face (faces sharing a vertex are connected)."""
+def keep_large_components(verts: np.ndarray, faces: np.ndarray,
+                          min_fraction: float = 0.1) -> Mesh:
+    """Drop the small floating pieces: keep the connected components with at least
+    min_fraction of the largest one's faces (coarse-to-fine leaves specks where a coarse level
+    was interpolated)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
                        shape=(len(verts), len(verts)))
     _, labels = connected_components(graph, directed=False)
-    return labels[faces[:, 0]]
-
-
-def keep_faces(verts: np.ndarray, faces: np.ndarray, keep: np.ndarray) -> Mesh:
-    """The mesh of the faces where keep (F,) is True, unused vertices dropped."""
-    used = np.unique(faces[keep])
+    face_labels = labels[faces[:, 0]]
+    sizes = np.bincount(face_labels)
+    keep_faces = sizes[face_labels] >= min_fraction * sizes.max()
+    used = np.unique(faces[keep_faces])
     remap = np.full(len(verts), -1, np.int64)
     remap[used] = np.arange(len(used))
-    return verts[used], remap[faces[keep]].astype(np.int32)
-
-
-def keep_large_components(verts: np.ndarray, faces: np.ndarray,
-                          min_fraction: float = 0.1) -> Mesh:
-    """Drop the small floating pieces: keep the connected components with at least
-    min_fraction of the largest one's faces (coarse-to-fine leaves specks where a coarse level
-    was interpolated)."""
-    face_labels = face_components(verts, faces)
-    sizes = np.bincount(face_labels)
-    return keep_faces(verts, faces, sizes[face_labels] >= min_fraction * sizes.max())
+    return verts[used], remap[faces[keep_faces]].astype(np.int32)

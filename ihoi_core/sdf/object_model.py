@@ -20,6 +20,7 @@ from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.object_loading import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
+from ihoi_core.sdf.crop import project
 from ihoi_core.sdf.dataset import Pose, hand_crop, model_keypoints_c
 from ihoi_core.sdf.meshing import mesh_from_grid, sparse_grid, update_grid
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF, ImageFeatures
@@ -28,6 +29,11 @@ from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh
 # A hand whose keypoints come nearer the camera plane than this (or lie behind it) has no
 # usable crop: its projection is huge or undefined. Such fits happen with broken estimates.
 MIN_HAND_DEPTH_M = 0.05
+
+
+class HandTooCloseError(ValueError):
+    """The hand is too near the camera (or behind it) to crop: see MIN_HAND_DEPTH_M."""
+
 _MIRROR_CAMERA = np.diag([-1.0, 1.0, 1.0])
 _MIRROR_WRIST = np.diag([1.0, 1.0, -1.0])
 
@@ -98,10 +104,17 @@ class SDFObjectModel:
 
     def encode(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
                hand: HandResult) -> EncodedHand:
-        """Crop around the hand and run the image encoder once."""
+        """Crop around the hand and run the image encoder once (HandTooCloseError for a hand
+        at or behind the camera)."""
         image, K, pose, mirrored = right_hand_view(image_rgb, intrinsics.K, hand)
+        c_keypoints = model_keypoints_c([pose])[0]
+        depth = float(c_keypoints[:, 2].min())
+        if not depth >= MIN_HAND_DEPTH_M:  # also catches NaN
+            raise HandTooCloseError(f'hand keypoints at {depth:.3f} m depth, nearer than '
+                                    f'{MIN_HAND_DEPTH_M} m to the camera: no object')
         enc = self.model.cfg.encoder
-        crop, crop_K = hand_crop(image, K, pose, enc.crop_size, enc.crop_scale)
+        crop, crop_K = hand_crop(image, K, pose, enc.crop_size, enc.crop_scale,
+                                 uv=project(K, c_keypoints))
         image_t = torch.from_numpy(crop).permute(2, 0, 1)[None].float() / 255.0
         with torch.no_grad():
             features = self.model.encode(image_t, torch.tensor(crop_K[None], dtype=torch.float32))
@@ -131,10 +144,6 @@ class SDFObjectModel:
         test-time refinement: its image features are reused with the new hand, and the field is
         re-evaluated only at its surface (meshing.update_grid)."""
         cfg = self.config
-        depth = float(model_keypoints_c([right_hand_pose(hand)[0]])[0][:, 2].min())
-        if not depth >= MIN_HAND_DEPTH_M:  # also catches NaN
-            return None, (f'hand keypoints at {depth:.3f} m depth, nearer than '
-                          f'{MIN_HAND_DEPTH_M} m to the camera: no object'), None
         grid = None
         if previous is not None:
             pose, mirrored = right_hand_pose(hand)
@@ -144,7 +153,10 @@ class SDFObjectModel:
             # None when the surface left the updated points: then start afresh below.
             grid, _ = update_grid(self.sdf_function(encoded), previous.grid, cfg.chunk_size)
         else:
-            encoded = self.encode(image_rgb, intrinsics, hand)
+            try:
+                encoded = self.encode(image_rgb, intrinsics, hand)
+            except HandTooCloseError as error:
+                return None, str(error), None
         if grid is None:
             sdf_fn = self.sdf_function(encoded)
             grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution, cfg.levels,

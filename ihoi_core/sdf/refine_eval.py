@@ -55,7 +55,7 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
                         seed: int = 0, simulate: bool = True) -> dict:
     """level: 0.5, 1.0 or 1.5 (synthetic pose noise) or 'mediapipe' (the MediaPipe fits, on the
     samples where MediaPipe found the hand)."""
-    everything = load_eval_samples(data_dir, split, 10 ** 9, np.random.default_rng(seed))
+    everything = load_eval_samples(data_dir, split)
     noise = _noise_model(everything)  # measured on the whole split, as `ihoi eval` does
     samples = random_subset(everything, max_samples, np.random.default_rng(seed))
     condition = {0.5: 'noise0.5', 1.0: 'noise1', 1.5: 'noise1.5', 'mediapipe': 'mediapipe'}[level]
