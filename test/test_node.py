@@ -243,9 +243,11 @@ def test_node_answers_with_input_header_and_survives_every_bad_frame(context, ca
 
 def test_latest_frame_wins_and_drops_are_counted(context):
     release = threading.Event()
+    started = threading.Event()  # the worker holds frame 1
 
     class SlowPipeline(FakePipeline):
         def __call__(self, image_rgb, intrinsics):
+            started.set()
             release.wait(TIMEOUT_S)
             return super().__call__(image_rgb, intrinsics)
 
@@ -260,6 +262,8 @@ def test_latest_frame_wins_and_drops_are_counted(context):
         for sec in range(1, 6):  # the first blocks in the pipeline, 2..4 are dropped, 5 waits
             probe.image_pub.publish(image_message(rgb, sec=sec))
             assert spin_until(executor, lambda: node.stats.totals['received'] == sec)
+            if sec == 1:  # under load the worker may take a while to pick frame 1 up
+                assert spin_until(executor, started.is_set)
         release.set()
         assert spin_until(executor, lambda: len(probe.received['joint_states']) == 2)
         assert [m.header.stamp.sec for m in probe.received['joint_states']] == [1, 5]
