@@ -133,5 +133,12 @@ def test_refinement_evaluation_writes_the_table_and_the_picture(fake_data, tmp_p
     for tag in ('before', 'after'):
         assert np.isfinite(report['table'][tag]['epe_mm'][0])
         assert np.isfinite(report['sim_median_mm'][tag])  # pybullet ran
-    assert 'sim. displacement' in (tmp_path / 'refine_report.md').read_text()
+    table = report['table']  # the paired change is the change of the means
+    assert np.isclose(table['change']['epe_mm'][0],
+                      table['after']['epe_mm'][0] - table['before']['epe_mm'][0])
+    mean, low, high = table['change']['epe_mm']
+    assert low <= mean <= high
+    assert len(json.loads((tmp_path / 'refine_report.json').read_text())['rows']) == 2
+    text = (tmp_path / 'refine_report.md').read_text()
+    assert 'sim. displacement' in text and 'after - before (paired)' in text
     assert (tmp_path / 'refine_before_after.png').stat().st_size > 0

@@ -145,7 +145,10 @@ CANDIDATES = {
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('what', choices=('train', 'query', 'latency'))
-    parser.add_argument('--weights', type=Path, help='latency: weights (default: random)')
+    parser.add_argument('--weights', type=Path, help='latency: weights (default: the shipped '
+                        'weights)')
+    parser.add_argument('--random-weights', action='store_true',
+                        help='latency: untrained weights (the level set is then arbitrary)')
     parser.add_argument('--data', type=Path, help='latency: dataset folder')
     parser.add_argument('--split', default='test', help='latency: split')
     parser.add_argument('--samples', type=int, default=20, help='latency: images')
@@ -164,7 +167,9 @@ def main(argv=None) -> None:
             parser.error('latency needs --data')
         inference = replace_fields(InferenceConfig(), band_factor=args.band_factor,
                                    max_points=args.max_points)
-        r = object_latency(args.weights, args.data, args.split, args.samples, args.check_dense,
+        from ihoi_core.object_loading import SHIPPED_WEIGHTS
+        weights = None if args.random_weights else args.weights or SHIPPED_WEIGHTS
+        r = object_latency(weights, args.data, args.split, args.samples, args.check_dense,
                            inference)
         print(f"object stage, median of {r['samples']} images: {r['reconstruct']:.0f} ms "
               f"(p90 {r['reconstruct_p90']:.0f}); encode {r['encode']:.0f} ms, "

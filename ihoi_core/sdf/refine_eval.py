@@ -105,11 +105,11 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
         bar.update(i + 1, sample.object_id)
     bar.close()
     report = summarize_refinement(rows, seed)
-    report.update({'split': split, 'samples': len(samples), 'level': level,
+    report.update({'rows': rows, 'split': split, 'samples': len(samples), 'level': level,
                    'keypoint_sigma_px': keypoint_sigma_px, 'noise_source': noise.source,
                    'config': config.__dict__})
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / 'refine_report.json').write_text(json.dumps(report, indent=1))
+    (out_dir / 'refine_report.json').write_text(report_json(report))
     (out_dir / 'refine_report.md').write_text(markdown(report))
     if picture:
         cv2.imwrite(str(out_dir / 'refine_before_after.png'),
@@ -141,12 +141,28 @@ def _before_after_row(sample, intr: CameraIntrinsics, hand0, mesh0, hand1, mesh1
     return np.hstack([cv2.resize(t, (size, size)) for t in tiles])
 
 
+def report_json(report: dict) -> str:
+    """The report as JSON: the summary indented, then one line per sample (floats to 4 decimals)."""
+    def rounded(value):
+        if isinstance(value, float):
+            return round(value, 4)
+        if isinstance(value, dict):
+            return {k: rounded(v) for k, v in value.items()}
+        return value
+    head = json.dumps({k: v for k, v in report.items() if k != 'rows'}, indent=1)
+    rows = ',\n'.join('  ' + json.dumps(rounded(r)) for r in report.get('rows', []))
+    return head[:-2] + ',\n "rows": [\n' + rows + '\n ]\n}\n'
+
+
 def summarize_refinement(rows: list[dict], seed: int) -> dict:
     rng = np.random.default_rng(seed)
     metrics = ('epe_mm', 'intersection_cm3', 'contact', 'f5', 'f10', 'chamfer_mm', 'wrist_f5',
                'wrist_f10', 'sim_mm')
     table = {tag: {m: bootstrap_mean(np.array([r[tag][m] for r in rows], float), rng)
                    for m in metrics} for tag in ('before', 'after')}
+    # after - before per sample: the noise of the sample draw cancels in the interval
+    table['change'] = {m: bootstrap_mean(np.array([r['after'][m] - r['before'][m] for r in rows],
+                                                  float), rng) for m in metrics}
     sim_median = {tag: float(np.nanmedian([r[tag]['sim_mm'] for r in rows]))
                   if rows and np.isfinite([r[tag]['sim_mm'] for r in rows]).any() else None
                   for tag in ('before', 'after')}
@@ -164,11 +180,13 @@ def markdown(report: dict) -> str:
              '| | EPE mm | IV cm³ | contact ratio | F@5mm | F@10mm | CD mm | wrist F@5mm | '
              'wrist F@10mm | sim. displacement mm (mean) | sim. displacement mm (median) |',
              '|---|---|---|---|---|---|---|---|---|---|---|']
-    for tag in ('before', 'after'):
-        cells = [f'{m:.3f} [{lo:.3f}, {hi:.3f}]' for m, lo, hi in report['table'][tag].values()]
-        median = report['sim_median_mm'][tag]
-        cells.append('n/a' if median is None else f'{median:.1f}')
-        lines.append(f'| {tag} | ' + ' | '.join(cells) + ' |')
+    for tag in ('before', 'after', 'change'):
+        cells = [f'{m:+.3f} [{lo:+.3f}, {hi:+.3f}]' if tag == 'change' else
+                 f'{m:.3f} [{lo:.3f}, {hi:.3f}]' for m, lo, hi in report['table'][tag].values()]
+        median = report['sim_median_mm'].get(tag)
+        cells.append('' if tag == 'change' else 'n/a' if median is None else f'{median:.1f}')
+        name = 'after - before (paired)' if tag == 'change' else tag
+        lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     lines += ['', f"Median added time: refinement {report['median_refine_ms']:.0f} ms + "
               f"object recomputed once {report['median_recompute_ms']:.0f} ms.",
               'Wrist F-scores: the object in its hand\'s wrist frame against the truth in the '
