@@ -41,7 +41,8 @@ class RefineConfig:
     # The predicted field is shallow where fingers overlap the object (1-2 mm deep over many
     # vertices), so at weight 1 the keypoint term dominated and intersection rose against the
     # fixed field. `ihoi eval-refine --level 1.0 --max-samples 150`, intersection volume cm³
-    # and object F@5 before -> after (with the recompute):
+    # and object F@5 before -> after (with the recompute), on the 7,000-iteration weights (the
+    # shipped ones: docs/eval/refine_report_*.md):
     #   penetration 1, keypoints 1: 1.15 -> 1.01, 0.056 -> 0.048 (150 scored)
     #   penetration 100, keypoints 1: 1.10 -> 0.65, 0.057 -> 0.049 (146 scored: 4 hands were
     #   later refused as too near the camera)
