@@ -88,8 +88,9 @@ def test_joint_frame_points_match_hand_computed_frames():
     articulation[0, 0, 1] = np.pi / 2  # index MCP, flexion about its y axis
     scale = 1.1
     n_points = torch.tensor([[[0.1, -0.2, 0.3], [-0.5, 0.4, 0.0]]], dtype=torch.float64)
-    j_points = joint_frame_points(n_points, articulation, torch.tensor([scale],
-                                                                       dtype=torch.float64))
+    hand = HandCondition(articulation, torch.tensor([scale], dtype=torch.float64),
+                         torch.eye(4, dtype=torch.float64)[None])
+    j_points = joint_frame_points(n_points, hand.w_T_j)
     w_points = n_points[0].numpy() * 0.12 + np.array([0.07, 0.0, -0.04])
     # By hand: the index knuckle sits at (0.090, 0.024, 0) (x scale), splayed 8 degrees about z.
     r_mcp = rot_z(np.deg2rad(8.0)) @ rot_y(np.pi / 2)

@@ -7,12 +7,29 @@ coordinates have the same scale as the normalized-frame point.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.hand_model import NUM_ARTICULATED, forward_kinematics
 from ihoi_core.sdf.config import ModelConfig
+
+
+@dataclass
+class HandCondition:
+    """The conditioning hand, batched torch tensors."""
+
+    articulation: torch.Tensor  # (B, 15, 3) radians, right-hand model
+    scale: torch.Tensor  # (B,) hand size factor
+    c_T_w: torch.Tensor  # (B, 4, 4) camera-from-wrist, metres
+
+    @cached_property
+    def w_T_j(self) -> torch.Tensor:
+        """(B, 16, 4, 4) the joint frames in the wrist frame (forward kinematics), computed on
+        first use: an image's many query chunks share one hand."""
+        return forward_kinematics(self.articulation, self.scale)[0]
 
 
 def positional_encoding_parts(x: torch.Tensor, num_frequencies: int) -> list[torch.Tensor]:
@@ -36,15 +53,14 @@ def normalized_to_wrist(n_points: torch.Tensor) -> torch.Tensor:
     return n_points * NORM_HALF_SIZE_M + center
 
 
-def joint_frame_points(n_points: torch.Tensor, articulation: torch.Tensor,
-                       scale: torch.Tensor) -> torch.Tensor:
+def joint_frame_points(n_points: torch.Tensor, w_T_j: torch.Tensor) -> torch.Tensor:
     """Query points in each finger joint's frame.
 
-    n_points: (B, N, 3) normalized frame; articulation: (B, 15, 3) radians; scale: (B,).
+    n_points: (B, N, 3) normalized frame; w_T_j: (B, 16, 4, 4) the hand's joint frames
+    (HandCondition.w_T_j; index 0 is the wrist).
     Returns (B, N, 15, 3): j_points = j_T_w w_points for the 15 finger joints, divided by
     NORM_HALF_SIZE_M (joint frames are rigid: their axes do not scale with the hand).
     """
-    w_T_j, _ = forward_kinematics(articulation, scale)
     w_R_j = w_T_j[:, 1:, :3, :3]  # (B, 15, 3, 3)
     w_t_j = w_T_j[:, 1:, :3, 3]  # (B, 15, 3)
     # j_points = R^T (p - t) for all joints as one product: p (B, N, 3) @ A (B, 3, 45) + b.
@@ -73,12 +89,12 @@ def sample_input_dim(cfg: ModelConfig) -> int:
     return 3 * NUM_ARTICULATED + 1 if cfg.conditioning == 'raw_pose' else 0
 
 
-def encode_points(n_points: torch.Tensor, rel_depth: torch.Tensor, articulation: torch.Tensor,
-                  scale: torch.Tensor, cfg: ModelConfig) -> tuple[torch.Tensor, torch.Tensor]:
+def encode_points(n_points: torch.Tensor, rel_depth: torch.Tensor, hand: HandCondition,
+                  cfg: ModelConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """The hand/geometry inputs of the decoder.
 
     n_points: (B, N, 3) normalized frame; rel_depth: (B, N) camera depth minus the depth of the
-    normalized box's centre, normalized units; articulation (B, 15, 3); scale (B,).
+    normalized box's centre, normalized units.
     Returns the per-point parts [(B, N, d) for d in point_input_dims] and the per-sample
     (B, sample_input_dim) features.
     """
@@ -86,8 +102,9 @@ def encode_points(n_points: torch.Tensor, rel_depth: torch.Tensor, articulation:
     batch = n_points.shape[0]
     per_sample = n_points.new_zeros(batch, 0)
     if cfg.conditioning == 'joints':
-        j_points = joint_frame_points(n_points, articulation, scale).flatten(-2)  # (B, N, 45)
+        j_points = joint_frame_points(n_points, hand.w_T_j).flatten(-2)  # (B, N, 45)
         per_point += positional_encoding_parts(j_points, cfg.joint_frequencies)
     elif cfg.conditioning == 'raw_pose':
-        per_sample = torch.cat([articulation.reshape(batch, -1), (scale - 1.0)[:, None]], 1)
+        per_sample = torch.cat([hand.articulation.reshape(batch, -1),
+                                (hand.scale - 1.0)[:, None]], 1)
     return per_point, per_sample

@@ -13,20 +13,11 @@ import torch
 from torch import nn
 
 from ihoi_core.frames import NORM_HALF_SIZE_M
-from ihoi_core.sdf.articulation import (encode_points, normalized_to_wrist, point_input_dims,
-                                        sample_input_dim)
+from ihoi_core.sdf.articulation import (HandCondition, encode_points, normalized_to_wrist,
+                                        point_input_dims, sample_input_dim)
 from ihoi_core.sdf.config import ModelConfig
 from ihoi_core.sdf.decoder import SDFDecoder
 from ihoi_core.sdf.encoder import ImageEncoder, sample_levels
-
-
-@dataclass
-class HandCondition:
-    """The conditioning hand, batched torch tensors."""
-
-    articulation: torch.Tensor  # (B, 15, 3) radians, right-hand model
-    scale: torch.Tensor  # (B,) hand size factor
-    c_T_w: torch.Tensor  # (B, 4, 4) camera-from-wrist, metres
 
 
 @dataclass
@@ -68,8 +59,7 @@ class HandObjectSDF(nn.Module):
         uvw = c_points @ features.crop_K.transpose(1, 2)
         crop_uv = uvw[..., :2] / uvw[..., 2:].clamp_min(1e-3)
         pixel = sample_levels(features.levels, crop_uv, features.crop_size)
-        per_point, per_sample = encode_points(n_points, rel_depth, hand.articulation, hand.scale,
-                                              self.cfg)
+        per_point, per_sample = encode_points(n_points, rel_depth, hand, self.cfg)
         per_sample = torch.cat([per_sample, features.global_feature], 1)
         return self.decoder(torch.cat(per_point + pixel, -1), per_sample)
 
