@@ -14,6 +14,8 @@ with them (it was fitted to them), the harder and more realistic case. Reported 
 - object F@5mm, F@10mm and Chamfer distance;
 - simulation displacement: how far the object's centre moves in 1 s of gravity with the hand
   fixed, mm (simulation.py documents the physics set-up); mean and median.
+The report's last row is the per-sample change, after - before, with its paired interval: read
+that one for whether refinement changed a metric (the spread between samples cancels there).
 The object is recomputed after refinement as the pipeline does (near the first surface,
 meshing.update_grid). `refine_before_after.png` shows the first samples before and after.
 """
@@ -142,7 +144,7 @@ def _before_after_row(sample, intr: CameraIntrinsics, hand0, mesh0, hand1, mesh1
 
 
 def report_json(report: dict) -> str:
-    """The report as JSON: the summary indented, then one line per sample (floats to 4 decimals)."""
+    """The report as JSON: the summary indented, then one line per sample (4 decimals)."""
     def rounded(value):
         if isinstance(value, float):
             return round(value, 4)
