@@ -182,12 +182,13 @@ def markdown(report: dict) -> str:
              '| | EPE mm | IV cm³ | contact ratio | F@5mm | F@10mm | CD mm | wrist F@5mm | '
              'wrist F@10mm | sim. displacement mm (mean) | sim. displacement mm (median) |',
              '|---|---|---|---|---|---|---|---|---|---|---|']
-    for tag in ('before', 'after', 'change'):
-        cells = [f'{m:+.3f} [{lo:+.3f}, {hi:+.3f}]' if tag == 'change' else
-                 f'{m:.3f} [{lo:.3f}, {hi:.3f}]' for m, lo, hi in report['table'][tag].values()]
-        median = report['sim_median_mm'].get(tag)
-        cells.append('' if tag == 'change' else 'n/a' if median is None else f'{median:.1f}')
-        name = 'after - before (paired)' if tag == 'change' else tag
+    medians = {tag: 'n/a' if m is None else f'{m:.1f}'
+               for tag, m in report['sim_median_mm'].items()}
+    for tag, name, fmt in (('before', 'before', '.3f'), ('after', 'after', '.3f'),
+                           ('change', 'after - before (paired)', '+.3f')):
+        cells = [f'{m:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]'
+                 for m, lo, hi in report['table'][tag].values()]
+        cells.append(medians.get(tag, ''))  # no median of the change
         lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     lines += ['', f"Median added time: refinement {report['median_refine_ms']:.0f} ms + "
               f"object recomputed once {report['median_recompute_ms']:.0f} ms.",
