@@ -52,6 +52,19 @@ class RefineConfig:
     w_keypoints: float = 0.3  # weight of the 2D keypoint term (per (5% of the hand box)^2)
     w_prior: float = 1.0  # weight of staying near the initial articulation (per rad^2)
     optimize_wrist: bool = False  # also adjust the wrist rotation and translation
+    # Trust region: no articulation parameter moves further than this from its start (radians;
+    # None: unbounded). Adam moves every parameter by about `lr` per step whatever its gradient,
+    # so unbounded, 6 steps can straighten a whole finger to leave a shallow overlap. Paired
+    # after - before at noise 1x (`ihoi eval-refine ... --max-change-rad X`, 9,400-iteration
+    # weights): keypoint error mm / intersection cm³ / F@5 / simulation mm
+    #   test, 512:   None -7.1 / -0.75 (-42%) / +0.001 / +4.1 [+0.1, +7.9]
+    #                0.18 -4.7 / -0.54 (-30%) / +0.002 / +1.1 [-2.5, +4.7]
+    #                0.12 -3.5 / -0.37 (-21%) / +0.003 / -1.3 [-4.4, +2.0]
+    #   cones, 515:  None -6.5 / -0.41 (-26%) / +0.000 / -0.1 [-4.2, +4.0]
+    #                0.12 -3.2 / -0.13 (-9%)  / +0.002 / +0.1 [-3.4, +3.4]
+    # The bound halves the keypoint gain and the intersection drop, and its simulation gain on
+    # the test split does not carry to the held-out family: off by default.
+    max_change_rad: float | None = None
     max_points: int = 1500  # hand surface points used per step (contact regions always kept)
 
 
@@ -132,6 +145,9 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
             start = {k: float(v.detach()) for k, v in terms.items()}
         sum(weights[k] * v for k, v in terms.items()).backward()
         optimizer.step()
+        if config.max_change_rad is not None:
+            with torch.no_grad():
+                art.copy_(art0 + (art - art0).clamp(-config.max_change_rad, config.max_change_rad))
     with torch.no_grad():
         end = {k: float(v) for k, v in losses().items()}
         out_T = np.eye(4)

@@ -61,3 +61,14 @@ def test_wrist_refinement_moves_a_misplaced_hand_back_onto_its_keypoints():
     assert lateral_mm(out.c_T_w) < 0.5 * lateral_mm(start)
     # Steps of lr_translation_m: the wrist cannot run away in a few iterations.
     assert np.linalg.norm(out.c_T_w[:3, 3] - start[:3, 3]) < 20 * 0.005 + 1e-6
+
+
+def test_trust_region_bounds_every_articulation_change():
+    art, c_T_w, uv, sdf_fn = _scene()
+    free = refine_hand(hand_mesh(), art, 1.0, c_T_w, False, uv, INTR, sdf_fn,
+                       RefineConfig(iterations=40, max_change_rad=None))
+    assert np.abs(free.articulation - art).max() > 0.1  # unbounded, the fixture moves further
+    bounded = refine_hand(hand_mesh(), art, 1.0, c_T_w, False, uv, INTR, sdf_fn,
+                          RefineConfig(iterations=40, max_change_rad=0.1))
+    assert np.abs(bounded.articulation - art).max() <= 0.1 + 1e-6
+    assert bounded.loss_end['penetration'] < bounded.loss_start['penetration']

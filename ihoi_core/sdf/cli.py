@@ -75,6 +75,8 @@ def register(subparsers) -> None:
     r.add_argument('--w-penetration', type=float, help='default: RefineConfig')
     r.add_argument('--w-contact', type=float, help='default: RefineConfig')
     r.add_argument('--w-keypoints', type=float, help='default: RefineConfig')
+    r.add_argument('--max-change-rad', type=float,
+                   help='trust region of each articulation parameter (default: RefineConfig)')
     r.add_argument('--no-simulation', action='store_true',
                    help='skip the pybullet simulation displacement (faster)')
     r.add_argument('--seed', type=int, default=0)
@@ -133,7 +135,8 @@ def _eval_refine(args) -> int:
     config = replace_fields(RefineConfig(), iterations=args.iterations, lr=args.lr,
                             max_points=args.max_points, optimize_wrist=args.optimize_wrist,
                             w_penetration=args.w_penetration, w_contact=args.w_contact,
-                            w_keypoints=args.w_keypoints)
+                            w_keypoints=args.w_keypoints,
+                            max_change_rad=args.max_change_rad)
     level = args.level if args.level == 'mediapipe' else float(args.level)
     evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, level,
                         config=config, seed=args.seed, simulate=not args.no_simulation)
