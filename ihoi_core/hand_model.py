@@ -14,6 +14,7 @@ y towards the thumb), so its +z points out of the palm instead of the back.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,7 +129,10 @@ class HandSkeleton:
     tip_offsets: torch.Tensor  # (5, 3) fingertip in its distal joint's frame
 
 
+@functools.lru_cache(maxsize=None)
 def default_skeleton(dtype: torch.dtype = torch.float32) -> HandSkeleton:
+    """The rest skeleton, built once per dtype (forward_kinematics runs every refinement step;
+    callers must not write into the tensors)."""
     offsets, rest_rot, tips = _rest_skeleton()
     return HandSkeleton(torch.tensor(offsets, dtype=dtype), torch.tensor(rest_rot, dtype=dtype),
                         torch.tensor(tips, dtype=dtype))
