@@ -17,9 +17,9 @@ from ihoi_core.hand_model import NUM_ARTICULATED, forward_kinematics
 from ihoi_core.sdf.config import ModelConfig
 
 
-@dataclass
+@dataclass(frozen=True)
 class HandCondition:
-    """The conditioning hand, batched torch tensors."""
+    """The conditioning hand, batched torch tensors. Frozen: `w_T_j` is cached from the fields."""
 
     articulation: torch.Tensor  # (B, 15, 3) radians, right-hand model
     scale: torch.Tensor  # (B,) hand size factor
