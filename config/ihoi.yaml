@@ -4,7 +4,7 @@ ihoi_node:
   ros__parameters:
     image_topic: image  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
     camera_info_topic: camera_info  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy below
-    hand: largest  # which hand gets the object: largest, right or left
+    hand: all  # which hands get an object: all (each its own), largest, right or left
     fx: 0.0  # fallback intrinsics in pixels until a CameraInfo arrives; 0 = default:
     fy: 0.0  # focal length = the longer image side, principal point = the image centre
     cx: 0.0

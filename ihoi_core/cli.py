@@ -3,9 +3,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
+HAND_CHOICES = ('all', 'largest', 'right', 'left')  # as ihoi_core.pipeline (not imported: slow)
 
 
 def _add_camera_args(parser: argparse.ArgumentParser) -> None:
@@ -15,8 +17,9 @@ def _add_camera_args(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_pipeline_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--hand', choices=('largest', 'right', 'left'), default='largest',
-                        help='which hand gets the object when several are visible')
+    parser.add_argument('--hand', choices=HAND_CHOICES, default='all',
+                        help='which hands get an object: all (each its own), or only the '
+                             'largest, the largest right or the largest left')
     parser.add_argument('--checkpoint', default='',
                         help="object model weights: '' = shipped weights, 'none' = hands only")
     parser.add_argument('--refine', action='store_true',
@@ -67,21 +70,24 @@ def cmd_reconstruct(args) -> int:
             failures += 1
             continue
         out.mkdir(parents=True, exist_ok=True)
-        if result.hand is not None:
-            write_mesh(out / 'hand.ply', result.hand.c_mesh_vertices, result.hand.mesh_faces)
-        if result.object_mesh is not None:
-            write_mesh(out / 'object.ply', result.object_mesh.c_vertices, result.object_mesh.faces)
+        for stale in out.glob('*.ply'):  # an earlier run's meshes must not pass for this one's
+            if re.fullmatch(r'(hand|object)(_\d+)?\.ply', stale.name):
+                stale.unlink()
+        for rank, item in enumerate(result.hand_objects()):  # the chosen hand, then the others
+            suffix = f'_{rank}' if rank else ''
+            write_mesh(out / f'hand{suffix}.ply', item.hand.c_mesh_vertices, item.hand.mesh_faces)
+            if item.mesh is not None:
+                write_mesh(out / f'object{suffix}.ply', item.mesh.c_vertices, item.mesh.faces)
         draw = draw_overlay(image, result)
         import cv2
         cv2.imwrite(str(out / 'overlay.png'), draw[..., ::-1])
         summary = result_to_dict(result)
         summary['image'] = str(name)
         (out / 'result.json').write_text(json.dumps(summary, indent=1))
-        hand = result.hand
-        found = (f'{hand.handedness} hand, reprojection {hand.reprojection_error_px:.1f} px'
-                 if hand else 'no hand')
-        print(f'{name}: {found}; object: {result.object_status}; '
-              f'{result.timings_ms["total"]:.0f} ms -> {out}')
+        found = '; '.join(f'{item.hand.handedness} hand, reprojection '
+                          f'{item.hand.reprojection_error_px:.1f} px, object: {item.status}'
+                          for item in result.hand_objects()) or 'no hand'
+        print(f'{name}: {found}; {result.timings_ms["total"]:.0f} ms -> {out}')
     pipeline.close()
     return 1 if failures == len(args.images) else 0
 

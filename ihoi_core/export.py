@@ -7,7 +7,7 @@ import numpy as np
 import trimesh
 
 from ihoi_core.hand_model import ARTICULATION_NAMES, KEYPOINT_NAMES
-from ihoi_core.types import HandResult, PipelineResult
+from ihoi_core.types import HandResult, ObjectMesh, PipelineResult
 
 
 def write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
@@ -41,7 +41,20 @@ def result_to_dict(result: PipelineResult) -> dict:
         'hand': hand_to_dict(result.hand) if result.hand is not None else None,
         'hands': [hand_to_dict(h) for h in result.hands],
         'object_status': result.object_status,
-        'object_mesh': None if mesh is None else {'vertices': int(len(mesh.c_vertices)),
-                                                  'faces': int(len(mesh.faces))},
+        'object_mesh': _mesh_size(mesh),
+        # policy 'all': the other hands' objects; hand_index indexes 'hands'
+        'other_objects': [{'hand_index': _index_of(result.hands, obj.hand),
+                           'handedness': obj.hand.handedness, 'object_status': obj.status,
+                           'object_mesh': _mesh_size(obj.mesh)}
+                          for obj in result.other_objects],
         'timings_ms': {k: round(v, 3) for k, v in result.timings_ms.items()},
     }
+
+
+def _mesh_size(mesh: ObjectMesh | None) -> dict | None:
+    return None if mesh is None else {'vertices': int(len(mesh.c_vertices)),
+                                      'faces': int(len(mesh.faces))}
+
+
+def _index_of(hands: list[HandResult], hand: HandResult) -> int:
+    return next(i for i, h in enumerate(hands) if h is hand)

@@ -36,12 +36,13 @@ def render_mesh(canvas: np.ndarray, intr: CameraIntrinsics, c_vertices: np.ndarr
 
 
 def draw_overlay(image_rgb: np.ndarray, result: PipelineResult) -> np.ndarray:
-    """A copy of the image (H, W, 3) uint8 RGB with every fitted hand and the object drawn on it."""
+    """A copy of the image (H, W, 3) uint8 RGB with every fitted hand and object drawn on it."""
     canvas = np.ascontiguousarray(image_rgb.copy())
     intr = result.intrinsics
-    if result.object_mesh is not None:
-        render_mesh(canvas, intr, result.object_mesh.c_vertices, result.object_mesh.faces,
-                    OBJECT_COLOR, 0.7)
+    meshes = [result.object_mesh] + [obj.mesh for obj in result.other_objects]
+    for mesh in meshes:
+        if mesh is not None:
+            render_mesh(canvas, intr, mesh.c_vertices, mesh.faces, OBJECT_COLOR, 0.7)
     for hand in result.hands:
         render_mesh(canvas, intr, hand.c_mesh_vertices, hand.mesh_faces, HAND_COLOR, 0.55)
         thickness = max(1, int(round(hand.box_size_px / 120)))

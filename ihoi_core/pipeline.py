@@ -13,16 +13,20 @@ from ihoi_core.hand_mesh import hand_mesh, mirror_faces
 from ihoi_core.hand_model import mirror_wrist_points
 from ihoi_core.mediapipe_hands import DetectorConfig, HandDetection, MediaPipeHands
 from ihoi_core.refine import RefineConfig, refine_hand
-from ihoi_core.types import CameraIntrinsics, HandResult, InputError, ObjectModel, PipelineResult
+from ihoi_core.types import (CameraIntrinsics, HandObject, HandResult, InputError, ObjectModel,
+                             PipelineResult)
 
-HAND_CHOICES = ('largest', 'right', 'left')
+HAND_CHOICES = ('all', 'largest', 'right', 'left')
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
     """What the pipeline does per image."""
 
-    hand: str = 'largest'  # which hand gets the object: 'largest', 'right' or 'left'
+    # Which hands get an object: 'all' (each its own; the largest is the chosen one), or only
+    # the 'largest', the largest 'right' or the largest 'left'. Each extra hand costs one more
+    # object stage (and refinement) per image.
+    hand: str = 'all'
     max_image_pixels: int = 4096 * 4096  # larger images are rejected (InputError)
     # Below this MediaPipe handedness score, fit both sides and keep the lower reprojection error
     # (the mirrored fit of the wrong side misses by ~2x; measured on real and rendered hands).
@@ -54,10 +58,16 @@ def validate_image(image_rgb: np.ndarray, max_pixels: int) -> np.ndarray:
 
 
 def choose_hand(hands: list[HandResult], policy: str) -> HandResult | None:
-    """The hand that gets the object: the largest, or the largest of the requested side."""
-    if policy != 'largest':
+    """The hand whose results are published first: the largest ('largest' and 'all'), or the
+    largest of the requested side."""
+    if policy in ('right', 'left'):
         hands = [h for h in hands if h.handedness == policy]
     return max(hands, key=lambda h: h.box_size_px, default=None)
+
+
+def other_hands(hands: list[HandResult], chosen: HandResult) -> list[HandResult]:
+    """Every hand but `chosen`, largest first: with the policy 'all' each gets its own object."""
+    return sorted((h for h in hands if h is not chosen), key=lambda h: -h.box_size_px)
 
 
 class Pipeline:
@@ -87,27 +97,12 @@ class Pipeline:
         if result.hand is None:
             result.object_status = 'no hand'
         elif self.object_model is not None:
-            start = time.perf_counter()
-            sdf_fn = None
-            if self.config.refine:
-                result.object_mesh, result.object_status, sdf_fn = \
-                    self.object_model.reconstruct_with_field(image_rgb, intrinsics, result.hand)
-            else:
-                result.object_mesh, result.object_status = self.object_model.reconstruct(
-                    image_rgb, intrinsics, result.hand)
-            timings['object'] = _ms_since(start)
-            if sdf_fn is not None:
-                start = time.perf_counter()
-                refined = self._refine(result.hand, sdf_fn, intrinsics)
-                result.hands[result.hands.index(result.hand)] = refined
-                result.hand = refined
-                # As the paper: the SDF was fixed while refining; recompute it once (near the
-                # first surface only, which is what a refined hand can move).
-                mesh, status, _ = self.object_model.reconstruct_with_field(
-                    image_rgb, intrinsics, refined, previous=sdf_fn)
-                if mesh is not None:  # else keep the first mesh rather than lose it
-                    result.object_mesh, result.object_status = mesh, status
-                timings['refine'] = _ms_since(start)
+            others = other_hands(hands, result.hand) if self.config.hand == 'all' else []
+            objects = [self._object_for(image_rgb, intrinsics, hand, result, timings)
+                       for hand in [result.hand, *others]]
+            result.hand, result.object_mesh, result.object_status = \
+                objects[0].hand, objects[0].mesh, objects[0].status
+            result.other_objects = objects[1:]
         timings['total'] = sum(timings.values())
         return result
 
@@ -119,6 +114,33 @@ class Pipeline:
         if (intrinsics.width, intrinsics.height) != (w, h):  # e.g. a resized image stream
             return intrinsics.scaled_to(w, h)
         return intrinsics
+
+    def _object_for(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics, hand: HandResult,
+                    result: PipelineResult, timings: dict[str, float]) -> HandObject:
+        """Reconstruct `hand`'s object (and refine the hand against it when configured).
+
+        A refined hand replaces `hand` in `result.hands`; stage times add up over the hands.
+        """
+        start = time.perf_counter()
+        if not self.config.refine:
+            mesh, status = self.object_model.reconstruct(image_rgb, intrinsics, hand)
+            _add_ms(timings, 'object', start)
+            return HandObject(hand, mesh, status)
+        mesh, status, sdf_fn = self.object_model.reconstruct_with_field(image_rgb, intrinsics, hand)
+        _add_ms(timings, 'object', start)
+        if sdf_fn is None:
+            return HandObject(hand, mesh, status)
+        start = time.perf_counter()
+        refined = self._refine(hand, sdf_fn, intrinsics)
+        result.hands[result.hands.index(hand)] = refined
+        # As the paper: the SDF was fixed while refining; recompute it once (near the first
+        # surface only, which is what a refined hand can move).
+        new_mesh, new_status, _ = self.object_model.reconstruct_with_field(
+            image_rgb, intrinsics, refined, previous=sdf_fn)
+        if new_mesh is not None:  # else keep the first mesh rather than lose it
+            mesh, status = new_mesh, new_status
+        _add_ms(timings, 'refine', start)
+        return HandObject(refined, mesh, status)
 
     def _refine(self, hand: HandResult, sdf_fn, intrinsics: CameraIntrinsics) -> HandResult:
         left = hand.handedness == 'left'
@@ -161,3 +183,7 @@ class Pipeline:
 
 def _ms_since(start: float) -> float:
     return (time.perf_counter() - start) * 1000.0
+
+
+def _add_ms(timings: dict[str, float], stage: str, start: float) -> None:
+    timings[stage] = timings.get(stage, 0.0) + _ms_since(start)

@@ -88,8 +88,22 @@ class ObjectMesh:
 
 
 @dataclass
+class HandObject:
+    """The object reconstructed for one hand."""
+
+    hand: HandResult  # the hand it was reconstructed for (one of PipelineResult.hands)
+    mesh: ObjectMesh | None
+    status: str  # why mesh is None, or 'ok'
+
+
+@dataclass
 class PipelineResult:
-    """Everything one image produced."""
+    """Everything one image produced.
+
+    `hand`, `object_mesh` and `object_status` are the chosen hand's (the `hand` policy; with
+    'all', the largest hand). With the policy 'all', `other_objects` holds the object of every
+    other detected hand, largest hand first.
+    """
 
     intrinsics: CameraIntrinsics
     hands: list[HandResult] = field(default_factory=list)  # every detected and fitted hand
@@ -97,6 +111,13 @@ class PipelineResult:
     object_mesh: ObjectMesh | None = None
     object_status: str = 'no object model'  # why object_mesh is None, or 'ok'
     timings_ms: dict[str, float] = field(default_factory=dict)  # per stage, wall clock
+    other_objects: list[HandObject] = field(default_factory=list)  # policy 'all': other hands
+
+    def hand_objects(self) -> list[HandObject]:
+        """The chosen hand's object, then the other hands' (empty when no hand was chosen)."""
+        if self.hand is None:
+            return []
+        return [HandObject(self.hand, self.object_mesh, self.object_status), *self.other_objects]
 
 
 class ObjectModel(Protocol):

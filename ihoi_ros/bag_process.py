@@ -219,7 +219,10 @@ def check_output(path: Path, overwrite: bool, is_bag: bool, protect: Path) -> bo
 
 
 class _FrameExporter:
-    """Per-frame files: <dir>/<frame:06d>/{hand,object}.<ply|glb>, result.json, overlay.png."""
+    """Per-frame files: <dir>/<frame:06d>/{hand,object}.<ply|glb>, result.json, overlay.png.
+
+    With the hand policy 'all', the other hands' are hand_1, object_1, ... (largest first).
+    """
 
     def __init__(self, root: Path, mesh_format: str, run_info: dict):
         self.root, self.mesh_format = root, mesh_format
@@ -232,12 +235,13 @@ class _FrameExporter:
         from ihoi_core.export import result_to_dict, write_mesh
         folder = self.root / f'{frame:06d}'
         folder.mkdir()
-        if result is not None and result.hand is not None:
-            write_mesh(folder / f'hand.{self.mesh_format}', result.hand.c_mesh_vertices,
-                       result.hand.mesh_faces)
-        if result is not None and result.object_mesh is not None:
-            write_mesh(folder / f'object.{self.mesh_format}', result.object_mesh.c_vertices,
-                       result.object_mesh.faces)
+        for rank, item in enumerate(result.hand_objects() if result is not None else []):
+            suffix = f'_{rank}' if rank else ''  # the chosen hand, then the others (policy all)
+            write_mesh(folder / f'hand{suffix}.{self.mesh_format}', item.hand.c_mesh_vertices,
+                       item.hand.mesh_faces)
+            if item.mesh is not None:
+                write_mesh(folder / f'object{suffix}.{self.mesh_format}', item.mesh.c_vertices,
+                           item.mesh.faces)
         if overlay_rgb is not None:
             cv2.imwrite(str(folder / 'overlay.png'), overlay_rgb[:, :, ::-1])
         info = result_to_dict(result) if result is not None else {'hand': None}
@@ -371,6 +375,7 @@ class _Run:
                            if name != 'debug_image' or config.debug_image]
         self.exporter = None
         self._uncopyable = set()
+        self._marker_ids = 1  # Marker ids the last frame used (see result_messages)
 
     def start(self, export_root: Path | None) -> None:
         for _, topic, msgtype in self.out_topics:
@@ -396,7 +401,9 @@ class _Run:
         config, summary = self.config, self.summary
         overlay = draw_overlay(image_rgb, result) \
             if config.debug_image or self.exporter is not None else None
-        messages = result_messages(msg.header, result, overlay if config.debug_image else None)
+        messages = result_messages(msg.header, result, overlay if config.debug_image else None,
+                                   self._marker_ids)
+        self._marker_ids = messages.marker_ids
         self.copy(message)
         self._write_results(messages, message.timestamp_ns)
         if self.exporter is not None:
@@ -420,8 +427,10 @@ class _Run:
         summary.notes.append(f'skipped {what}')
         self.copy(message)
         for ns, suffix in ((HAND_MARKER_NS, 'hand_mesh'), (OBJECT_MARKER_NS, 'object_mesh')):
-            self.writer.write(f'/{self.config.node_name}/{suffix}', message.timestamp_ns,
-                              delete_marker_bytes(header, ns))
+            for marker_id in reversed(range(self._marker_ids)):  # id 0 last, as the node's
+                self.writer.write(f'/{self.config.node_name}/{suffix}', message.timestamp_ns,
+                                  delete_marker_bytes(header, ns, marker_id))
+        self._marker_ids = 1
         if self.exporter is not None:
             self.exporter.write(summary.frames, message, header, None, None)
         summary.bad_frames += 1
@@ -446,6 +455,11 @@ class _Run:
 
     def _write_results(self, messages, timestamp_ns: int) -> None:
         from rclpy.serialization import serialize_message
+        node = self.config.node_name
+        for suffix, markers in (('hand_mesh', messages.other_hand_markers),
+                                ('object_mesh', messages.other_object_markers)):
+            for marker in markers:  # before id 0, as the node publishes them
+                self.writer.write(f'/{node}/{suffix}', timestamp_ns, marker)
         for field_name, topic, _ in self.out_topics:
             value = getattr(messages, field_name)
             if value is not None:

@@ -44,7 +44,7 @@ class NodeSettings:
 
     image_topic: str = 'image'  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
     camera_info_topic: str = 'camera_info'  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy
-    hand: str = 'largest'  # which hand gets the object: largest, right or left
+    hand: str = 'all'  # which hands get an object: all, largest, right or left
     fx: float = 0.0  # fallback intrinsics (pixels) until a CameraInfo arrives; 0 = default
     fy: float = 0.0
     cx: float = 0.0
@@ -70,7 +70,9 @@ DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change c
         description="Input sensor_msgs/CameraInfo topic; '' = use the fx, fy, cx, cy parameters",
         read_only=True),
     'hand': ParameterDescriptor(
-        description='Which hand gets the object when several are seen: largest, right or left',
+        description='Which hands get an object: all (each its own: Marker id k is hand k and '
+                    'its object; id 0 and the joint states, keypoints and wrist pose are the '
+                    'largest hand), or only the largest, the largest right or the largest left',
         additional_constraints=f'one of {", ".join(HAND_CHOICES)}'),
     'fx': ParameterDescriptor(description=f'Fallback focal length x, pixels; {_DEFAULT_NOTE}',
                               floating_point_range=[_FOCAL_RANGE]),
@@ -137,6 +139,7 @@ class IhoiNode(Node):
         self._queue = LatestFrameQueue()
         self._warnings = ThrottledWarnings(period_s=5.0)
         self._camera_info = None  # the latest CameraInfo message, converted per frame
+        self._marker_ids = 1  # Marker ids the last frame used (a later frame deletes the rest)
         self._closing = False
         qos = QoSProfile(depth=5)
         self._joint_state_pub = self.create_publisher(JointState, '~/hand_joint_states', qos)
@@ -197,11 +200,12 @@ class IhoiNode(Node):
         overlay = None
         if settings.publish_debug_image and self._debug_image_pub.get_subscription_count():
             overlay = draw_overlay(image_rgb, result)  # ~20 ms at 720p: only when watched
-        messages = result_messages(msg.header, result, overlay)
+        messages = result_messages(msg.header, result, overlay, self._marker_ids)
         for problem in messages.problems:
             self._warn(problem)
         if not self._closing:
             self._publish(messages)
+            self._marker_ids = messages.marker_ids
         timings_ms.update(result.timings_ms)
         timings_ms['publish'] = (time.perf_counter() - publish_start_s) * 1e3
         timings_ms['end_to_end'] = (time.perf_counter() - received_s) * 1e3
@@ -210,6 +214,10 @@ class IhoiNode(Node):
         self.stats.count('with_hand', int(messages.joint_state is not None))
 
     def _publish(self, messages: ResultMessages) -> None:
+        for marker in messages.other_hand_markers:  # before id 0: see ResultMessages
+            self._hand_mesh_pub.publish(marker)
+        for marker in messages.other_object_markers:
+            self._object_mesh_pub.publish(marker)
         for publisher, message in ((self._joint_state_pub, messages.joint_state),
                                    (self._keypoints_pub, messages.keypoints),
                                    (self._wrist_pub, messages.wrist_pose),

@@ -37,10 +37,17 @@ class ResultMessages:
     joint_state: JointState | None  # the 45 articulation angles of the chosen hand
     keypoints: PoseArray | None  # 21 keypoints, camera frame, orientation unused (identity)
     wrist_pose: PoseStamped | None  # c_T_w of the chosen hand
-    hand_marker: bytes  # serialized Marker: TRIANGLE_LIST (ADD) or DELETE when no hand
-    object_marker: bytes  # serialized Marker: TRIANGLE_LIST (ADD) or DELETE when no object
+    hand_marker: bytes  # serialized Marker id 0: TRIANGLE_LIST (ADD) or DELETE when no hand
+    object_marker: bytes  # serialized Marker id 0: TRIANGLE_LIST (ADD) or DELETE when no object
     debug_image: Image | None  # overlay, rgb8, when one was given
     problems: list[str] = field(default_factory=list)  # why a hand or mesh was not published
+    # Hand policy 'all': the other hands and their objects as Markers id 1, 2, ... on the same
+    # topics (hand k's object has id k), then DELETEs of the ids an earlier frame used and this
+    # one does not. Publish them before id 0, so that a frame's last Marker on each topic is the
+    # chosen hand's.
+    other_hand_markers: list[bytes] = field(default_factory=list)
+    other_object_markers: list[bytes] = field(default_factory=list)
+    marker_ids: int = 1  # ids this frame used (pass as `marker_ids` with the next frame)
 
 
 def copy_header(header) -> Header:
@@ -49,19 +56,26 @@ def copy_header(header) -> Header:
     return Header(stamp=stamp, frame_id=str(header.frame_id))
 
 
-def result_messages(header, result: PipelineResult,
-                    debug_image_rgb: np.ndarray | None = None) -> ResultMessages:
-    """All messages for `result`, stamped with a copy of the input image's `header`."""
+def result_messages(header, result: PipelineResult, debug_image_rgb: np.ndarray | None = None,
+                    marker_ids: int = 1) -> ResultMessages:
+    """All messages for `result`, stamped with a copy of the input image's `header`.
+
+    `marker_ids`: how many Marker ids the previous frame used (its `ResultMessages.marker_ids`);
+    the ones this frame does not use get a DELETE, so no stale mesh stays in RViz.
+    """
     problems = []
-    hand = result.hand
-    if hand is not None and (problem := hand_problem(hand)):
-        problems.append(f'hand not published: {problem}')
-        hand = None
-    object_mesh = result.object_mesh
-    if object_mesh is not None and (problem := mesh_problem(object_mesh.c_vertices,
-                                                            object_mesh.faces)):
-        problems.append(f'object mesh not published: {problem}')
-        object_mesh = None
+    hand = _publishable_hand(result.hand, problems)
+    object_mesh = _publishable_mesh(result.object_mesh, problems)
+    other_hand_markers, other_object_markers = [], []
+    for marker_id, item in enumerate(result.other_objects, start=1):
+        other_hand = _publishable_hand(item.hand, problems, f' (id {marker_id})')
+        other_mesh = _publishable_mesh(item.mesh, problems, f' (id {marker_id})')
+        other_hand_markers.append(hand_marker_bytes(header, other_hand, marker_id))
+        other_object_markers.append(object_marker_bytes(header, other_mesh, marker_id))
+    used = 1 + len(result.other_objects)
+    for marker_id in range(used, marker_ids):
+        other_hand_markers.append(delete_marker_bytes(header, HAND_MARKER_NS, marker_id))
+        other_object_markers.append(delete_marker_bytes(header, OBJECT_MARKER_NS, marker_id))
     return ResultMessages(
         joint_state=joint_state(header, hand) if hand is not None else None,
         keypoints=keypoints_pose_array(header, hand) if hand is not None else None,
@@ -69,7 +83,25 @@ def result_messages(header, result: PipelineResult,
         hand_marker=hand_marker_bytes(header, hand),
         object_marker=object_marker_bytes(header, object_mesh),
         debug_image=debug_image(header, debug_image_rgb) if debug_image_rgb is not None else None,
-        problems=problems)
+        problems=problems, other_hand_markers=other_hand_markers,
+        other_object_markers=other_object_markers, marker_ids=used)
+
+
+def _publishable_hand(hand: HandResult | None, problems: list[str],
+                      which: str = '') -> HandResult | None:
+    """`hand`, or None (with the reason appended to `problems`) when it cannot be published."""
+    if hand is not None and (problem := hand_problem(hand)):
+        problems.append(f'hand{which} not published: {problem}')
+        return None
+    return hand
+
+
+def _publishable_mesh(mesh: ObjectMesh | None, problems: list[str],
+                      which: str = '') -> ObjectMesh | None:
+    if mesh is not None and (problem := mesh_problem(mesh.c_vertices, mesh.faces)):
+        problems.append(f'object mesh{which} not published: {problem}')
+        return None
+    return mesh
 
 
 def hand_problem(hand: HandResult) -> str:
@@ -127,20 +159,20 @@ def wrist_pose(header, hand: HandResult) -> PoseStamped:
     return message
 
 
-def hand_marker_bytes(header, hand: HandResult | None) -> bytes:
+def hand_marker_bytes(header, hand: HandResult | None, marker_id: int = 0) -> bytes:
     """The hand surface as a serialized TRIANGLE_LIST Marker, or a DELETE when there is none."""
     if hand is None:
-        return delete_marker_bytes(header, HAND_MARKER_NS)
+        return delete_marker_bytes(header, HAND_MARKER_NS, marker_id)
     return triangle_marker_bytes(header, HAND_MARKER_NS, hand.c_mesh_vertices, hand.mesh_faces,
-                                 HAND_COLOR_RGBA)
+                                 HAND_COLOR_RGBA, marker_id)
 
 
-def object_marker_bytes(header, object_mesh: ObjectMesh | None) -> bytes:
+def object_marker_bytes(header, object_mesh: ObjectMesh | None, marker_id: int = 0) -> bytes:
     """The object surface as a serialized TRIANGLE_LIST Marker, or a DELETE when there is none."""
     if object_mesh is None:
-        return delete_marker_bytes(header, OBJECT_MARKER_NS)
+        return delete_marker_bytes(header, OBJECT_MARKER_NS, marker_id)
     return triangle_marker_bytes(header, OBJECT_MARKER_NS, object_mesh.c_vertices,
-                                 object_mesh.faces, OBJECT_COLOR_RGBA)
+                                 object_mesh.faces, OBJECT_COLOR_RGBA, marker_id)
 
 
 def delete_marker_bytes(header, ns: str, marker_id: int = 0) -> bytes:

@@ -62,6 +62,34 @@ class _NoHands:
                               timings_ms={'total': 0.0})
 
 
+class _CountedHands:
+    """A pipeline that sees (first pixel // 100) hands, each holding a tetrahedron (policy all)."""
+
+    config = None
+
+    def __call__(self, image_rgb, intrinsics):
+        from ihoi_core.types import HandObject, HandResult
+        h, w = image_rgb.shape[:2]
+        result = PipelineResult(intrinsics or CameraIntrinsics.default_for(w, h),
+                                timings_ms={'total': 0.0})
+        faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], np.int32)
+        for k in range(int(image_rgb[0, 0, 0]) // 100):
+            c_T_w = np.eye(4)
+            c_T_w[:3, 3] = (0.1 * k, 0.0, 0.5)
+            keypoints = np.linspace([0, 0, 0.5], [0.1, 0.1, 0.6], 21) + [0.1 * k, 0, 0]
+            c_vertices = keypoints[:4].astype(np.float32)
+            result.hands.append(HandResult('right', 0.9, np.zeros((15, 3)), 1.0, c_T_w,
+                                           np.linspace([10, 10], [40, 40], 21) + 50 * k,
+                                           keypoints, 1.0, c_vertices, faces))
+        objects = [HandObject(hand, ObjectMesh(hand.c_mesh_vertices + 0.01, faces), 'ok')
+                   for hand in result.hands]
+        if objects:
+            result.hand, result.object_mesh, result.object_status = \
+                objects[0].hand, objects[0].mesh, 'ok'
+            result.other_objects = objects[1:]
+        return result
+
+
 @pytest.fixture(scope='module')
 def hand_rgb():
     path = SAMPLE_IMAGE if SAMPLE_IMAGE.is_file() else DEV_PHOTO
@@ -307,6 +335,29 @@ def test_bad_frame_stops_the_run_or_is_skipped_with_delete_markers(tmp_path):
     markers = [deserialize_message(d, Marker) for _, d in out[f'{NODE}/hand_mesh']]
     assert [m.action for m in markers] == [Marker.DELETE] * 3
     assert len(out[f'{NODE}/debug_image']) == 2  # nothing to show for the bad frame
+
+
+def test_other_hands_get_marker_ids_and_meshes_and_leave_no_stale_marker(tmp_path):
+    images = [np.full((SIZE[1], SIZE[0], 3), value, np.uint8) for value in (200, 100, 0)]
+    write_input_bag(tmp_path / 'in', 'sqlite3', 'raw', images)  # 2 hands, then 1, then 0
+    summary = process_bag(BagProcessConfig(str(tmp_path / 'in'), str(tmp_path / 'out'),
+                                           export_dir=str(tmp_path / 'files')), _CountedHands())
+    assert summary.status == 'complete' and summary.with_object == 2
+    out = read_bag(tmp_path / 'out')
+    for topic in (f'{NODE}/hand_mesh', f'{NODE}/object_mesh'):
+        markers = [deserialize_message(d, Marker) for _, d in out[topic]]
+        assert [(m.header.stamp.sec, m.id, m.action) for m in markers] == [
+            (1000, 1, Marker.ADD), (1000, 0, Marker.ADD),  # id 0 last in each frame
+            (1001, 1, Marker.DELETE), (1001, 0, Marker.ADD),  # the second hand left
+            (1002, 0, Marker.DELETE)], topic
+    assert len(out[f'{NODE}/hand_joint_states']) == 2  # the chosen hand's only
+    files = tmp_path / 'files'
+    assert sorted(p.name for p in (files / '000000').glob('*.ply')) == [
+        'hand.ply', 'hand_1.ply', 'object.ply', 'object_1.ply']
+    assert sorted(p.name for p in (files / '000001').glob('*.ply')) == ['hand.ply', 'object.ply']
+    other = json.loads((files / '000000' / 'result.json').read_text())['other_objects']
+    assert other == [{'hand_index': 1, 'handedness': 'right', 'object_status': 'ok',
+                      'object_mesh': {'vertices': 4, 'faces': 4}}]
 
 
 def test_rerun_refuses_existing_output_and_overwrite_replaces_it(tmp_path):

@@ -157,6 +157,49 @@ def make_node(context, pipeline, **parameters):
     return IhoiNode(pipeline=pipeline, context=context, parameter_overrides=overrides)
 
 
+class TwoHandsPipeline(FakePipeline):
+    """FakePipeline, but an image whose pixel (0, 0) is (7, 7, 7) shows a second hand."""
+
+    def __call__(self, image_rgb, intrinsics):
+        result = super().__call__(image_rgb, intrinsics)
+        if tuple(image_rgb[0, 0]) == (7, 7, 7):
+            from dataclasses import replace as copy_with
+
+            from ihoi_core.types import HandObject
+            other = copy_with(result.hand, c_mesh_vertices=result.hand.c_mesh_vertices + 0.1)
+            result.hands.append(other)
+            result.other_objects = [HandObject(other, None, 'empty level set')]
+        return result
+
+
+def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context):
+    node = make_node(context, TwoHandsPipeline(), hand='all')
+    probe = Probe(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert spin_until(executor, probe.matched), 'probe and node never matched'
+        for sec, value in ((1, 7), (2, 9)):  # two hands, then one
+            count = len(probe.received['joint_states'])
+            probe.image_pub.publish(image_message(np.full((48, 64, 3), value, np.uint8), sec))
+            assert spin_until(executor, lambda: len(probe.received['joint_states']) > count)
+        assert spin_until(executor, lambda: len(probe.received['object_mesh']) == 4)
+        hands = [(m.header.stamp.sec, m.id, m.action) for m in probe.received['hand_mesh']]
+        assert hands == [(1, 1, Marker.ADD), (1, 0, Marker.ADD),
+                         (2, 1, Marker.DELETE), (2, 0, Marker.ADD)]
+        second = probe.received['hand_mesh'][0]
+        assert second.points[0].x == pytest.approx(0.1)  # the other hand's own mesh
+        objects = [(m.header.stamp.sec, m.id, m.action) for m in probe.received['object_mesh']]
+        assert objects == [(1, 1, Marker.DELETE), (1, 0, Marker.DELETE),
+                           (2, 1, Marker.DELETE), (2, 0, Marker.DELETE)]  # no object model
+        assert len(probe.received['joint_states']) == 2  # the chosen hand only
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.node.destroy_node()
+
+
 def test_node_answers_with_input_header_and_survives_every_bad_frame(context, capfd):
     pipeline = FakePipeline()
     node = make_node(context, pipeline)

@@ -52,14 +52,31 @@ class _Sphere:
 
 
 @pytest.mark.parametrize('policy,expected', [('largest', 'left'), ('right', 'right'),
-                                              ('left', 'left')])
+                                              ('left', 'left'), ('all', 'left')])
 def test_hand_choice(policy, expected):
     dets = [_detection('right', 0.05, 0.9), _detection('left', -0.05, 1.2)]
-    pipe = Pipeline(PipelineConfig(hand=policy), _Sphere(), _KnownHands(dets))
+    sphere = _Sphere()
+    pipe = Pipeline(PipelineConfig(hand=policy), sphere, _KnownHands(dets))
     result = pipe(np.zeros((480, 640, 3), np.uint8))
     assert len(result.hands) == 2 and result.hand.handedness == expected
     assert result.object_status == 'ok' and result.object_mesh is not None
     assert set(result.timings_ms) == {'detect', 'fit', 'object', 'total'}
+    assert len(sphere.calls) == (2 if policy == 'all' else 1)
+    assert len(result.other_objects) == (1 if policy == 'all' else 0)
+
+
+def test_every_hand_gets_its_own_object_with_policy_all():
+    dets = [_detection('right', 0.05, 0.9), _detection('left', -0.05, 1.2),
+            _detection('right', 0.0, 1.0)]
+    result = Pipeline(PipelineConfig(hand='all'), _Sphere(), _KnownHands(dets))(
+        np.zeros((480, 640, 3), np.uint8))
+    items = result.hand_objects()
+    assert [item.hand.box_size_px for item in items] == sorted(
+        (h.box_size_px for h in result.hands), reverse=True)  # largest first
+    assert items[0].hand is result.hand and len({id(item.hand) for item in items}) == 3
+    for item in items:  # each mesh is built from its own hand (the fake puts it on its wrist)
+        assert item.status == 'ok'
+        np.testing.assert_allclose(item.mesh.c_vertices, item.hand.c_keypoints[:3], atol=1e-6)
 
 
 def test_left_hand_mesh_is_a_proper_left_hand():

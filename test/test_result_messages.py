@@ -9,7 +9,7 @@ from visualization_msgs.msg import Marker
 
 from ihoi_core.geometry import axis_angle_to_matrix_np, make_transform
 from ihoi_core.hand_model import ARTICULATION_NAMES
-from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh, PipelineResult
+from ihoi_core.types import CameraIntrinsics, HandObject, HandResult, ObjectMesh, PipelineResult
 from ihoi_ros.result_messages import copy_header, result_messages, triangle_marker_bytes
 
 HEADER = SimpleNamespace(stamp=SimpleNamespace(sec=17, nanosec=999), frame_id='camera_optical')
@@ -148,3 +148,42 @@ def test_unexpected_layout_falls_back_to_building_points(monkeypatch):
     slow = triangle_marker_bytes(HEADER, 'hand', c_vertices, faces, (1.0, 1.0, 1.0, 1.0))
     assert _marker(slow) == _marker(fast)
     np.testing.assert_array_equal(_points(_marker(slow)), c_vertices[faces].reshape(-1, 3))
+
+
+def test_other_hands_get_marker_ids_and_a_later_frame_deletes_them():
+    rng = np.random.default_rng(4)
+    hand, other = _hand(rng), _hand(rng)
+    meshes = [ObjectMesh(rng.normal(0, 0.03, (12, 3)).astype(np.float32) + [0, 0, 0.5],
+                         rng.integers(0, 12, (20, 3)).astype(np.int32)) for _ in range(2)]
+    result = _result(hand, meshes[0])
+    result.hands.append(other)
+    result.other_objects = [HandObject(other, meshes[1], 'ok')]
+    messages = result_messages(HEADER, result)
+    assert messages.problems == [] and messages.marker_ids == 2
+    assert [_marker(m).id for m in (messages.hand_marker, messages.object_marker)] == [0, 0]
+    (hand_1,), (object_1,) = messages.other_hand_markers, messages.other_object_markers
+    hand_1, object_1 = _marker(hand_1), _marker(object_1)
+    assert (hand_1.id, hand_1.ns, hand_1.action) == (1, 'hand', Marker.ADD)
+    assert (object_1.id, object_1.ns, object_1.action) == (1, 'object', Marker.ADD)
+    np.testing.assert_array_equal(_points(hand_1), other.c_mesh_vertices[other.mesh_faces]
+                                  .reshape(-1, 3))
+    np.testing.assert_array_equal(_points(object_1), meshes[1].c_vertices[meshes[1].faces]
+                                  .reshape(-1, 3))
+    # The next frame sees one hand: ids 1 and 2 (used two frames back) are deleted.
+    later = result_messages(HEADER, _result(hand, meshes[0]), marker_ids=3)
+    assert later.marker_ids == 1
+    assert [(_marker(m).id, _marker(m).action) for m in later.other_object_markers] == \
+        [(1, Marker.DELETE), (2, Marker.DELETE)]
+    assert [_marker(m).ns for m in later.other_hand_markers] == ['hand', 'hand']
+
+
+def test_a_bad_other_hand_is_refused_with_its_id():
+    rng = np.random.default_rng(5)
+    hand, other = _hand(rng), _hand(rng)
+    other.c_T_w[0, 3] = np.nan
+    result = _result(hand)
+    result.other_objects = [HandObject(other, None, 'empty level set')]
+    messages = result_messages(HEADER, result)
+    assert messages.problems == ['hand (id 1) not published: non-finite c_T_w']
+    assert _marker(messages.other_hand_markers[0]).action == Marker.DELETE
+    assert _marker(messages.hand_marker).action == Marker.ADD

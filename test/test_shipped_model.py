@@ -29,3 +29,29 @@ def test_shipped_model_puts_an_object_in_the_sample_hand():
     gap = np.linalg.norm(verts[:, None] - result.hand.c_keypoints[None], axis=-1).min()
     assert gap < 0.02
     assert np.linalg.norm(wrist - np.array(truth['c_T_w'])[:3, 3]) < 0.06
+
+
+@pytest.mark.skipif(not SHIPPED_WEIGHTS.is_file(), reason='no shipped weights')
+def test_reconstruct_gives_each_hand_of_a_photo_its_own_object(dev_images, tmp_path):
+    """`ihoi reconstruct` on the photo with two hands on a bottle: a mesh pair per hand."""
+    import trimesh
+
+    from ihoi_core.cli import main
+    out = tmp_path / 'ihoi_docs_demo_06'
+    out.mkdir()
+    (out / 'object_2.ply').write_text('from an earlier run')  # must not pass for this run's
+    assert main(['reconstruct', str(dev_images / 'ihoi_docs_demo_06.jpg'), '-o',
+                 str(tmp_path)]) == 0
+    assert sorted(p.name for p in out.glob('*.ply')) == [
+        'hand.ply', 'hand_1.ply', 'object.ply', 'object_1.ply']
+    summary = json.loads((out / 'result.json').read_text())
+    assert summary['object_status'] == 'ok' and len(summary['hands']) == 2
+    (other,) = summary['other_objects']
+    assert other['object_status'] == 'ok' and other['hand_index'] in (0, 1)
+    assert summary['hands'][other['hand_index']] != summary['hand']
+    for suffix in ('', '_1'):
+        hand = trimesh.load(out / f'hand{suffix}.ply', process=False)
+        obj = trimesh.load(out / f'object{suffix}.ply', process=False)
+        assert 0.01 < (obj.vertices.max(0) - obj.vertices.min(0)).max() < 0.30
+        gap = np.linalg.norm(obj.vertices[:, None] - hand.vertices[None, ::10], axis=-1).min()
+        assert gap < 0.02  # each object reaches its own hand
