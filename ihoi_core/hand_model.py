@@ -132,10 +132,16 @@ class HandSkeleton:
 @functools.lru_cache(maxsize=None)
 def default_skeleton(dtype: torch.dtype = torch.float32) -> HandSkeleton:
     """The rest skeleton, built once per dtype (forward_kinematics runs every refinement step;
-    callers must not write into the tensors)."""
+    callers must not write into the tensors).
+
+    Built outside inference mode even when first called inside it (the object model's encoding
+    runs under torch.inference_mode): inference tensors could not enter the refinement's
+    autograd graph later.
+    """
     offsets, rest_rot, tips = _rest_skeleton()
-    return HandSkeleton(torch.tensor(offsets, dtype=dtype), torch.tensor(rest_rot, dtype=dtype),
-                        torch.tensor(tips, dtype=dtype))
+    with torch.inference_mode(False):
+        return HandSkeleton(torch.tensor(offsets, dtype=dtype),
+                            torch.tensor(rest_rot, dtype=dtype), torch.tensor(tips, dtype=dtype))
 
 
 def forward_kinematics(articulation: torch.Tensor, scale: torch.Tensor | float = 1.0,

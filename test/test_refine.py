@@ -72,3 +72,16 @@ def test_trust_region_bounds_every_articulation_change():
                           RefineConfig(iterations=40, max_change_rad=0.1))
     assert np.abs(bounded.articulation - art).max() <= 0.1 + 1e-6
     assert bounded.loss_end['penetration'] < bounded.loss_start['penetration']
+
+
+def test_refinement_works_after_the_skeleton_was_first_built_in_inference_mode():
+    """The object model runs forward kinematics under inference_mode before any refinement;
+    the cached rest skeleton must still be usable by autograd (it once was not)."""
+    from ihoi_core.hand_model import default_skeleton, forward_kinematics
+    default_skeleton.cache_clear()
+    with torch.inference_mode():
+        forward_kinematics(torch.zeros(1, 15, 3))
+    art, c_T_w, uv, sdf_fn = _scene()
+    out = refine_hand(hand_mesh(), art, 1.0, c_T_w, False, uv, INTR, sdf_fn,
+                      RefineConfig(iterations=2))
+    assert out.loss_end['penetration'] < out.loss_start['penetration']

@@ -7,7 +7,7 @@ import pytest
 from ihoi_core.bench import SAMPLE_IMAGE
 from ihoi_core.image_io import read_image_rgb
 from ihoi_core.object_loading import SHIPPED_WEIGHTS, load_object_model
-from ihoi_core.pipeline import Pipeline
+from ihoi_core.pipeline import Pipeline, PipelineConfig
 from ihoi_core.types import CameraIntrinsics
 
 
@@ -29,6 +29,18 @@ def test_shipped_model_puts_an_object_in_the_sample_hand():
     gap = np.linalg.norm(verts[:, None] - result.hand.c_keypoints[None], axis=-1).min()
     assert gap < 0.02
     assert np.linalg.norm(wrist - np.array(truth['c_T_w'])[:3, 3]) < 0.06
+
+
+@pytest.mark.skipif(not SHIPPED_WEIGHTS.is_file(), reason='no shipped weights')
+def test_refinement_with_the_shipped_model_on_the_sample():
+    """`--refine` end to end: the real object model's field, the refinement, the recompute."""
+    truth = json.loads(SAMPLE_IMAGE.with_suffix('.json').read_text())
+    pipeline = Pipeline(PipelineConfig(refine=True), load_object_model(''))
+    result = pipeline(read_image_rgb(str(SAMPLE_IMAGE)), CameraIntrinsics(**truth['intrinsics']))
+    pipeline.close()
+    assert 'refine' in result.timings_ms and result.object_status == 'ok'
+    assert np.isfinite(result.hand.articulation).all()
+    assert np.isfinite(result.object_mesh.c_vertices).all()
 
 
 @pytest.mark.skipif(not SHIPPED_WEIGHTS.is_file(), reason='no shipped weights')
