@@ -97,22 +97,39 @@ class HandMesh:
 
         w_T_j: the articulation's joint frames at scale 1 when the caller already has them.
         """
-        dtype = articulation.dtype
         if w_T_j is None:
             w_T_j, _ = forward_kinematics(articulation, 1.0)
-        skin_T = w_T_j @ _rest_T_j_inv().to(dtype)  # (B, 16, 4, 4) rest -> posed, per bone
-        weights = torch.as_tensor(self.skin_weights, dtype=dtype)
-        blended = torch.einsum('vj,bjkl->bvkl', weights, skin_T[:, :, :3])  # (B, V, 3, 4)
+        return self.skinning(articulation.dtype).pose(w_T_j, scale)
+
+    def skinning(self, dtype: torch.dtype = torch.float32) -> 'Skinning':
+        """The skinning data as tensors, for posing the mesh many times (refinement)."""
         rest = torch.as_tensor(self.rest_vertices, dtype=dtype)
-        posed = (blended[..., :3] @ rest[None, :, :, None])[..., 0] + blended[..., 3]
-        scale_t = torch.as_tensor(scale, dtype=dtype).reshape(-1, 1, 1)
-        return posed * scale_t
+        return Skinning(torch.cat([rest, torch.ones(len(rest), 1, dtype=dtype)], 1),
+                        torch.as_tensor(self.skin_weights, dtype=dtype),
+                        _rest_T_j_inv().to(dtype))
 
     def pose_np(self, articulation: np.ndarray, scale: float = 1.0) -> np.ndarray:
         """(15, 3) -> (V, 3) float32 posed vertices, wrist frame."""
         art = torch.as_tensor(np.asarray(articulation, np.float32).reshape(1, 15, 3))
         with torch.no_grad():
             return self.pose(art, scale)[0].numpy()
+
+
+@dataclass(frozen=True)
+class Skinning:
+    """Linear blend skinning of a HandMesh, as tensors (scale 1, wrist frame)."""
+
+    rest_vertices_h: torch.Tensor  # (V, 4) homogeneous rest vertices
+    weights: torch.Tensor  # (V, 16) skin weights, rows sum to 1
+    rest_T_j_inv: torch.Tensor  # (16, 4, 4) inverse joint frames of the rest pose
+
+    def pose(self, w_T_j: torch.Tensor, scale: torch.Tensor | float = 1.0) -> torch.Tensor:
+        """Posed vertices (B, V, 3) from joint frames w_T_j (B, 16, 4, 4) at scale 1."""
+        skin_T = (w_T_j @ self.rest_T_j_inv)[:, :, :3]  # (B, 16, 3, 4) rest -> posed, per bone
+        per_bone = skin_T @ self.rest_vertices_h.T  # (B, 16, 3, V): every vertex moved by every bone
+        posed = torch.einsum('vj,bjkv->bvk', self.weights, per_bone)  # blended by the weights
+        scale_t = torch.as_tensor(scale, dtype=posed.dtype).reshape(-1, 1, 1)
+        return posed * scale_t
 
 
 @lru_cache(maxsize=1)

@@ -76,13 +76,6 @@ class RefineResult:
     loss_end: dict[str, float]
 
 
-def _unit_scale(w_T_j: torch.Tensor, scale: float) -> torch.Tensor:
-    """Joint frames at scale 1 from frames at `scale` (translations divided)."""
-    out = w_T_j.clone()
-    out[..., :3, 3] = out[..., :3, 3] / scale
-    return out
-
-
 def _point_subset(mesh: HandMesh, max_points: int) -> np.ndarray:
     """Vertex ids used by the objective: all contact-region vertices plus an even subsample."""
     contact = np.unique(np.concatenate(list(mesh.contact_regions.values())))
@@ -100,7 +93,8 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
     """
     dtype = torch.float32
     ids, n_contact = _point_subset(mesh, config.max_points)
-    sub = HandMesh(mesh.rest_vertices[ids], mesh.faces[:0], mesh.skin_weights[ids], {})
+    skinning = HandMesh(mesh.rest_vertices[ids], mesh.faces[:0], mesh.skin_weights[ids],
+                        {}).skinning(dtype)  # built once: posed at every step
     w_mirror = torch.tensor([1.0, 1.0, -1.0 if left else 1.0], dtype=dtype)
     art0 = torch.tensor(articulation, dtype=dtype)
     art = art0.clone().requires_grad_(True)
@@ -117,15 +111,15 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
 
     def losses() -> dict[str, torch.Tensor]:
         c_R_w = axis_angle_to_matrix(rvec) if fixed_c_R_w is None else fixed_c_R_w
-        w_T_j, w_kp = forward_kinematics(art[None], scale)
-        w_v = sub.pose(art[None], scale, _unit_scale(w_T_j, scale))[0] * w_mirror
+        w_T_j, w_kp = forward_kinematics(art[None], 1.0)  # at scale 1: both scale linearly
+        w_v = skinning.pose(w_T_j, scale)[0] * w_mirror
         c_v = w_v @ c_R_w.T + trans
         d_mm = sdf_fn(c_v) * 1000.0
         penetration = torch.relu(-d_mm).sum() / n_contact
         near = (d_mm[:n_contact].detach().abs() < config.tau_m * 1000.0).to(dtype)
         gap = torch.relu(d_mm[:n_contact].abs() - config.epsilon_m * 1000.0)
         contact = (near * gap).sum() / near.sum().clamp_min(1.0)
-        c_kp = (w_kp[0] * w_mirror) @ c_R_w.T + trans
+        c_kp = (w_kp[0] * (scale * w_mirror)) @ c_R_w.T + trans
         proj = torch.stack([intrinsics.fx * c_kp[:, 0] / c_kp[:, 2] + intrinsics.cx,
                             intrinsics.fy * c_kp[:, 1] / c_kp[:, 2] + intrinsics.cy], 1)
         keypoints = ((proj - uv) ** 2).sum(1).mean() / box ** 2

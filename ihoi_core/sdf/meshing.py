@@ -140,14 +140,29 @@ def update_grid(sdf_fn: SDFFunction, grid: np.ndarray, chunk_size: int
 def marching_cubes(grid: np.ndarray) -> Mesh | None:
     """Zero level set of an (r,)*3 grid over [-1, 1]^3 -> closed mesh in the normalized frame,
     outward (counter-clockwise) faces, or None if the grid has no negative value."""
-    if not (grid < 0).any():
+    negative = grid < 0
+    if not negative.any():
         return None
     spacing = 2.0 / (grid.shape[0] - 1)
     pad_value = max(float(np.abs(grid).max()), spacing)
-    padded = np.pad(grid, 1, constant_values=pad_value)
+    # Only the box around the negative points (plus one point, where their edges end) can hold
+    # the surface: marching cubes over that box alone gives the same triangles, in the same
+    # order, at a fraction of the cells.
+    box = _box_around(negative)
+    padded = np.pad(grid[box], 1, constant_values=pad_value)
     verts, faces, _, _ = measure.marching_cubes(padded, 0.0, spacing=(spacing,) * 3)
-    verts = verts - (1.0 + spacing)
+    verts = verts + (np.array([b.start for b in box]) - 1) * spacing - 1.0
     return verts.astype(np.float32), faces.astype(np.int32)
+
+
+def _box_around(mask: np.ndarray) -> tuple[slice, slice, slice]:
+    """The smallest box holding every True point of a 3D mask, grown by one point per side
+    (clipped to the grid)."""
+    box = []
+    for axis in range(3):
+        ids = np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != axis)))
+        box.append(slice(max(int(ids[0]) - 1, 0), min(int(ids[-1]) + 2, mask.shape[axis])))
+    return tuple(box)
 
 
 def mesh_sdf(sdf_fn: SDFFunction, chunk_size: int, coarse_resolution: int = 9, levels: int = 3,
@@ -182,14 +197,14 @@ def keep_large_components(verts: np.ndarray, faces: np.ndarray,
     was interpolated)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])  # two edges join a triangle
+    graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])),
                        shape=(len(verts), len(verts)))
     _, labels = connected_components(graph, directed=False)
     face_labels = labels[faces[:, 0]]
     sizes = np.bincount(face_labels)
     keep_faces = sizes[face_labels] >= min_fraction * sizes.max()
-    used = np.unique(faces[keep_faces])
-    remap = np.full(len(verts), -1, np.int64)
-    remap[used] = np.arange(len(used))
+    used = np.zeros(len(verts), bool)
+    used[faces[keep_faces].ravel()] = True
+    remap = np.cumsum(used) - 1  # new index of each kept vertex, in the old order
     return verts[used], remap[faces[keep_faces]].astype(np.int32)
