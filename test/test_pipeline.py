@@ -173,3 +173,8 @@ def test_refinement_moves_fingers_out_of_the_object_and_recomputes_it():
     # from the detection; this bound was 8 px then.
     assert deepest(after) < 0.0
     assert result.hand.reprojection_error_px < 20.0
+
+
+def test_the_cli_offers_the_pipeline_hand_choices():
+    from ihoi_core import cli, pipeline
+    assert cli.HAND_CHOICES == pipeline.HAND_CHOICES
