@@ -96,10 +96,14 @@ class Pipeline:
                                 timings_ms=timings)
         if result.hand is None:
             result.object_status = 'no hand'
-        elif self.object_model is not None:
+        else:
             others = other_hands(hands, result.hand) if self.config.hand == 'all' else []
-            objects = [self._object_for(image_rgb, intrinsics, hand, result, timings)
-                       for hand in [result.hand, *others]]
+            if self.object_model is None:  # hands only: each hand still gets its entry
+                objects = [HandObject(hand, None, result.object_status)
+                           for hand in [result.hand, *others]]
+            else:
+                objects = [self._object_for(image_rgb, intrinsics, hand, result, timings)
+                           for hand in [result.hand, *others]]
             result.hand, result.object_mesh, result.object_status = \
                 objects[0].hand, objects[0].mesh, objects[0].status
             result.other_objects = objects[1:]

@@ -101,8 +101,8 @@ class PipelineResult:
     """Everything one image produced.
 
     `hand`, `object_mesh` and `object_status` are the chosen hand's (the `hand` policy; with
-    'all', the largest hand). With the policy 'all', `other_objects` holds the object of every
-    other detected hand, largest hand first.
+    'all', the largest hand). With the policy 'all', `other_objects` holds every other detected
+    hand with its object (or the reason it has none), largest hand first.
     """
 
     intrinsics: CameraIntrinsics

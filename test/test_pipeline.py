@@ -77,6 +77,10 @@ def test_every_hand_gets_its_own_object_with_policy_all():
     for item in items:  # each mesh is built from its own hand (the fake puts it on its wrist)
         assert item.status == 'ok'
         np.testing.assert_allclose(item.mesh.c_vertices, item.hand.c_keypoints[:3], atol=1e-6)
+    hands_only = Pipeline(PipelineConfig(hand='all'), None, _KnownHands(dets))(
+        np.zeros((480, 640, 3), np.uint8))
+    assert [(item.mesh, item.status) for item in hands_only.hand_objects()] == \
+        [(None, 'no object model')] * 3
 
 
 def test_left_hand_mesh_is_a_proper_left_hand():
