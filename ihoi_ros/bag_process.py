@@ -40,6 +40,12 @@ OUTPUT_TOPICS = (
     ('hand_marker', 'hand_mesh', 'visualization_msgs/msg/Marker'),
     ('object_marker', 'object_mesh', 'visualization_msgs/msg/Marker'),
     ('debug_image', 'debug_image', 'sensor_msgs/msg/Image'),
+    ('left_joint_state', 'left/hand_joint_states', 'sensor_msgs/msg/JointState'),
+    ('left_keypoints', 'left/hand_keypoints', 'geometry_msgs/msg/PoseArray'),
+    ('left_wrist_pose', 'left/wrist_pose', 'geometry_msgs/msg/PoseStamped'),
+    ('right_joint_state', 'right/hand_joint_states', 'sensor_msgs/msg/JointState'),
+    ('right_keypoints', 'right/hand_keypoints', 'geometry_msgs/msg/PoseArray'),
+    ('right_wrist_pose', 'right/wrist_pose', 'geometry_msgs/msg/PoseStamped'),
 )
 MESH_FORMATS = ('ply', 'glb')
 RUN_MARKER = 'run.json'  # written first into an export folder: marks it as this tool's

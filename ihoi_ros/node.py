@@ -32,10 +32,14 @@ from ihoi_core.refine import RefineConfig
 from ihoi_core.types import InputError
 from ihoi_ros.image_conversion import (DEFAULT_MAX_IMAGE_PIXELS, camera_info_to_intrinsics,
                                        fallback_intrinsics, image_to_rgb)
-from ihoi_ros.result_messages import ResultMessages, result_messages
+from ihoi_ros.result_messages import SIDES, ResultMessages, result_messages
 from ihoi_ros.worker import LatestFrameQueue, StageStats, ThrottledWarnings, window_summary
 
 SHUTDOWN_TIMEOUT_S = 2.0  # the worker is joined within this on destroy_node()
+# Per side (~/left/..., ~/right/...): (ResultMessages field after '<side>_', topic, type)
+SIDE_TOPICS = (('joint_state', 'hand_joint_states', JointState),
+               ('keypoints', 'hand_keypoints', PoseArray),
+               ('wrist_pose', 'wrist_pose', PoseStamped))
 
 
 @dataclass(frozen=True)
@@ -148,6 +152,11 @@ class IhoiNode(Node):
         self._hand_mesh_pub = self.create_publisher(Marker, '~/hand_mesh', qos)
         self._object_mesh_pub = self.create_publisher(Marker, '~/object_mesh', qos)
         self._debug_image_pub = self.create_publisher(Image, '~/debug_image', qos)
+        self._side_pubs = []  # (ResultMessages field, publisher): the largest hand of each side
+        for side in SIDES:
+            for field_name, topic, msg_type in SIDE_TOPICS:
+                self._side_pubs.append((f'{side}_{field_name}', self.create_publisher(
+                    msg_type, f'~/{side}/{topic}', qos)))
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         input_qos = qos_profile_sensor_data
         if self.settings.reliable_qos:
@@ -214,6 +223,9 @@ class IhoiNode(Node):
         self.stats.count('with_hand', int(messages.joint_state is not None))
 
     def _publish(self, messages: ResultMessages) -> None:
+        for name, publisher in self._side_pubs:
+            if (message := getattr(messages, name)) is not None:
+                publisher.publish(message)
         for marker in messages.other_hand_markers:  # before id 0: see ResultMessages
             self._hand_mesh_pub.publish(marker)
         for marker in messages.other_object_markers:

@@ -26,6 +26,7 @@ from ihoi_ros.image_conversion import rgb_to_image_fields
 
 HAND_MARKER_NS = 'hand'
 OBJECT_MARKER_NS = 'object'
+SIDES = ('left', 'right')  # the per-side topics: ~/left/..., ~/right/...
 HAND_COLOR_RGBA = (0.92, 0.72, 0.58, 1.0)
 OBJECT_COLOR_RGBA = (0.25, 0.6, 0.95, 1.0)
 
@@ -48,6 +49,15 @@ class ResultMessages:
     other_hand_markers: list[bytes] = field(default_factory=list)
     other_object_markers: list[bytes] = field(default_factory=list)
     marker_ids: int = 1  # ids this frame used (pass as `marker_ids` with the next frame)
+    # By side, whatever the hand policy: the largest fitted left and right hand (for two-handed
+    # set-ups, e.g. bimanual demonstrations), on ~/left/... and ~/right/...; None when that side
+    # was not seen.
+    left_joint_state: JointState | None = None
+    left_keypoints: PoseArray | None = None
+    left_wrist_pose: PoseStamped | None = None
+    right_joint_state: JointState | None = None
+    right_keypoints: PoseArray | None = None
+    right_wrist_pose: PoseStamped | None = None
 
 
 def copy_header(header) -> Header:
@@ -76,6 +86,17 @@ def result_messages(header, result: PipelineResult, debug_image_rgb: np.ndarray 
     for marker_id in range(used, marker_ids):
         other_hand_markers.append(delete_marker_bytes(header, HAND_MARKER_NS, marker_id))
         other_object_markers.append(delete_marker_bytes(header, OBJECT_MARKER_NS, marker_id))
+    by_side = {}
+    reported = [result.hand, *(item.hand for item in result.other_objects)]  # checked above
+    for side in SIDES:
+        seen = [h for h in result.hands if h.handedness == side]
+        side_hand = max(seen, key=lambda h: h.box_size_px, default=None)
+        side_problems = [] if any(side_hand is h for h in reported) else problems
+        side_hand = _publishable_hand(side_hand, side_problems, f' ({side})')
+        if side_hand is not None:
+            by_side[f'{side}_joint_state'] = joint_state(header, side_hand)
+            by_side[f'{side}_keypoints'] = keypoints_pose_array(header, side_hand)
+            by_side[f'{side}_wrist_pose'] = wrist_pose(header, side_hand)
     return ResultMessages(
         joint_state=joint_state(header, hand) if hand is not None else None,
         keypoints=keypoints_pose_array(header, hand) if hand is not None else None,
@@ -84,7 +105,7 @@ def result_messages(header, result: PipelineResult, debug_image_rgb: np.ndarray 
         object_marker=object_marker_bytes(header, object_mesh),
         debug_image=debug_image(header, debug_image_rgb) if debug_image_rgb is not None else None,
         problems=problems, other_hand_markers=other_hand_markers,
-        other_object_markers=other_object_markers, marker_ids=used)
+        other_object_markers=other_object_markers, marker_ids=used, **by_side)
 
 
 def _publishable_hand(hand: HandResult | None, problems: list[str],

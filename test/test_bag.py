@@ -351,6 +351,9 @@ def test_other_hands_get_marker_ids_and_meshes_and_leave_no_stale_marker(tmp_pat
             (1001, 1, Marker.DELETE), (1001, 0, Marker.ADD),  # the second hand left
             (1002, 0, Marker.DELETE)], topic
     assert len(out[f'{NODE}/hand_joint_states']) == 2  # the chosen hand's only
+    assert stamps(out[f'{NODE}/right/hand_joint_states'], JointState) == [(1000, 5000),
+                                                                         (1001, 5001)]
+    assert f'{NODE}/left/hand_joint_states' not in out  # no left hand was seen
     files = tmp_path / 'files'
     assert sorted(p.name for p in (files / '000000').glob('*.ply')) == [
         'hand.ply', 'hand_1.ply', 'object.ply', 'object_1.ply']

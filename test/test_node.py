@@ -166,7 +166,8 @@ class TwoHandsPipeline(FakePipeline):
             from dataclasses import replace as copy_with
 
             from ihoi_core.types import HandObject
-            other = copy_with(result.hand, c_mesh_vertices=result.hand.c_mesh_vertices + 0.1)
+            other = copy_with(result.hand, handedness='left',
+                              c_mesh_vertices=result.hand.c_mesh_vertices + 0.1)
             result.hands.append(other)
             result.other_objects = [HandObject(other, None, 'empty level set')]
         return result
@@ -175,6 +176,9 @@ class TwoHandsPipeline(FakePipeline):
 def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context):
     node = make_node(context, TwoHandsPipeline(), hand='all')
     probe = Probe(context)
+    left_states = []
+    probe.subscriptions.append(probe.node.create_subscription(
+        JointState, '/ihoi_node/left/hand_joint_states', left_states.append, QoSProfile(depth=10)))
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     executor.add_node(probe.node)
@@ -194,6 +198,7 @@ def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context):
         assert objects == [(1, 1, Marker.DELETE), (1, 0, Marker.DELETE),
                            (2, 1, Marker.DELETE), (2, 0, Marker.DELETE)]  # no object model
         assert len(probe.received['joint_states']) == 2  # the chosen hand only
+        assert [m.header.stamp.sec for m in left_states] == [1]  # the left hand, while seen
     finally:
         executor.shutdown()
         node.destroy_node()

@@ -187,3 +187,25 @@ def test_a_bad_other_hand_is_refused_with_its_id():
     assert messages.problems == ['hand (id 1) not published: non-finite c_T_w']
     assert _marker(messages.other_hand_markers[0]).action == Marker.DELETE
     assert _marker(messages.hand_marker).action == Marker.ADD
+
+
+def test_each_side_gets_its_largest_hand_whatever_the_policy():
+    rng = np.random.default_rng(6)
+    left, small_left, right = _hand(rng), _hand(rng), _hand(rng)
+    right.handedness = 'right'
+    small_left.keypoints_2d = left.keypoints_2d * 0.5  # a smaller box
+    result = _result(right)  # the policy chose the right hand and reconstructed nothing else
+    result.hands += [small_left, left]
+    messages = result_messages(HEADER, result)
+    np.testing.assert_allclose(messages.right_joint_state.position, right.articulation.reshape(-1))
+    np.testing.assert_allclose(messages.left_joint_state.position, left.articulation.reshape(-1))
+    position = messages.left_wrist_pose.pose.position
+    np.testing.assert_allclose([position.x, position.y, position.z], left.c_T_w[:3, 3])
+    assert len(messages.left_keypoints.poses) == 21
+    assert messages.left_joint_state.header.stamp.sec == 17
+    only_right = result_messages(HEADER, _result(right))
+    assert only_right.left_joint_state is None and only_right.left_wrist_pose is None
+    right.c_T_w[0, 3] = np.nan  # reported once, not again for its side
+    bad = result_messages(HEADER, _result(right))
+    assert bad.problems == ['hand not published: non-finite c_T_w']
+    assert bad.right_joint_state is None
