@@ -48,6 +48,10 @@ class RefineConfig:
     #   later refused as too near the camera)
     #   penetration 30, keypoints 0.3: 1.10 -> 0.74, 0.057 -> 0.053 (146; the defaults)
     w_penetration: float = 30.0  # weight of the penetration term (per mm of depth)
+    # A stronger pull onto the surface does not make the object stay in the fixed hand: paired
+    # against 0.5 at noise 1x (146 test samples, 9,400-iteration weights), intersection after
+    # refinement +0.16 [+0.06, +0.28] cm³ at 2 and +0.35 [+0.18, +0.52] at 5, simulation
+    # -3.3 [-7.9, +1.9] and -1.8 [-8.2, +5.0] mm, keypoint error +0.2 and +0.6 mm.
     w_contact: float = 0.5  # weight of the contact term (per mm of gap)
     w_keypoints: float = 0.3  # weight of the 2D keypoint term (per (5% of the hand box)^2)
     w_prior: float = 1.0  # weight of staying near the initial articulation (per rad^2)
