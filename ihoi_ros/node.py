@@ -221,6 +221,7 @@ class IhoiNode(Node):
         self.stats.add_timings(timings_ms)
         self.stats.count('processed')
         self.stats.count('with_hand', int(messages.joint_state is not None))
+        self.stats.count('objects', messages.object_meshes)
 
     def _publish(self, messages: ResultMessages) -> None:
         for name, publisher in self._side_pubs:

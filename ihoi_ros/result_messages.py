@@ -49,6 +49,7 @@ class ResultMessages:
     other_hand_markers: list[bytes] = field(default_factory=list)
     other_object_markers: list[bytes] = field(default_factory=list)
     marker_ids: int = 1  # ids this frame used (pass as `marker_ids` with the next frame)
+    object_meshes: int = 0  # object meshes published (ADD markers) in this frame
     # By side, whatever the hand policy: the largest fitted left and right hand (for two-handed
     # set-ups, e.g. bimanual demonstrations), on ~/left/... and ~/right/...; None when that side
     # was not seen.
@@ -76,27 +77,8 @@ def result_messages(header, result: PipelineResult, debug_image_rgb: np.ndarray 
     problems = []
     hand = _publishable_hand(result.hand, problems)
     object_mesh = _publishable_mesh(result.object_mesh, problems)
-    other_hand_markers, other_object_markers = [], []
-    for marker_id, item in enumerate(result.other_objects, start=1):
-        other_hand = _publishable_hand(item.hand, problems, f' (id {marker_id})')
-        other_mesh = _publishable_mesh(item.mesh, problems, f' (id {marker_id})')
-        other_hand_markers.append(hand_marker_bytes(header, other_hand, marker_id))
-        other_object_markers.append(object_marker_bytes(header, other_mesh, marker_id))
-    used = 1 + len(result.other_objects)
-    for marker_id in range(used, marker_ids):
-        other_hand_markers.append(delete_marker_bytes(header, HAND_MARKER_NS, marker_id))
-        other_object_markers.append(delete_marker_bytes(header, OBJECT_MARKER_NS, marker_id))
-    by_side = {}
-    reported = [result.hand, *(item.hand for item in result.other_objects)]  # checked above
-    for side in SIDES:
-        seen = [h for h in result.hands if h.handedness == side]
-        side_hand = max(seen, key=lambda h: h.box_size_px, default=None)
-        side_problems = [] if any(side_hand is h for h in reported) else problems
-        side_hand = _publishable_hand(side_hand, side_problems, f' ({side})')
-        if side_hand is not None:
-            by_side[f'{side}_joint_state'] = joint_state(header, side_hand)
-            by_side[f'{side}_keypoints'] = keypoints_pose_array(header, side_hand)
-            by_side[f'{side}_wrist_pose'] = wrist_pose(header, side_hand)
+    other_hand_markers, other_object_markers, other_meshes = _other_markers(
+        header, result, marker_ids, problems)
     return ResultMessages(
         joint_state=joint_state(header, hand) if hand is not None else None,
         keypoints=keypoints_pose_array(header, hand) if hand is not None else None,
@@ -105,7 +87,43 @@ def result_messages(header, result: PipelineResult, debug_image_rgb: np.ndarray 
         object_marker=object_marker_bytes(header, object_mesh),
         debug_image=debug_image(header, debug_image_rgb) if debug_image_rgb is not None else None,
         problems=problems, other_hand_markers=other_hand_markers,
-        other_object_markers=other_object_markers, marker_ids=used, **by_side)
+        other_object_markers=other_object_markers, marker_ids=1 + len(result.other_objects),
+        object_meshes=sum(m is not None and len(m.faces) > 0
+                          for m in [object_mesh, *other_meshes]),
+        **_by_side(header, result, problems))
+
+
+def _other_markers(header, result: PipelineResult, marker_ids: int, problems: list[str]
+                   ) -> tuple[list[bytes], list[bytes], list[ObjectMesh | None]]:
+    """Hand and object Markers id 1, 2, ... of the other hands, then DELETEs up to marker_ids;
+    and the other hands' publishable meshes."""
+    hand_markers, object_markers, meshes = [], [], []
+    for marker_id, item in enumerate(result.other_objects, start=1):
+        other_hand = _publishable_hand(item.hand, problems, f' (id {marker_id})')
+        other_mesh = _publishable_mesh(item.mesh, problems, f' (id {marker_id})')
+        hand_markers.append(hand_marker_bytes(header, other_hand, marker_id))
+        object_markers.append(object_marker_bytes(header, other_mesh, marker_id))
+        meshes.append(other_mesh)
+    for marker_id in range(1 + len(result.other_objects), marker_ids):
+        hand_markers.append(delete_marker_bytes(header, HAND_MARKER_NS, marker_id))
+        object_markers.append(delete_marker_bytes(header, OBJECT_MARKER_NS, marker_id))
+    return hand_markers, object_markers, meshes
+
+
+def _by_side(header, result: PipelineResult, problems: list[str]) -> dict:
+    """ResultMessages' left_* and right_* fields: the largest publishable hand of each side."""
+    messages = {}
+    reported = [result.hand, *(item.hand for item in result.other_objects)]  # checked already
+    for side in SIDES:
+        seen = [h for h in result.hands if h.handedness == side]
+        hand = max(seen, key=lambda h: h.box_size_px, default=None)
+        hand = _publishable_hand(hand, [] if any(hand is h for h in reported) else problems,
+                                 f' ({side})')
+        if hand is not None:
+            messages[f'{side}_joint_state'] = joint_state(header, hand)
+            messages[f'{side}_keypoints'] = keypoints_pose_array(header, hand)
+            messages[f'{side}_wrist_pose'] = wrist_pose(header, hand)
+    return messages
 
 
 def _publishable_hand(hand: HandResult | None, problems: list[str],

@@ -113,10 +113,12 @@ def window_summary(latency_ms: dict[str, tuple[float, float, int]], counts: dict
                    period_s: float) -> tuple[str, dict[str, str]]:
     """One log line and the diagnostics key/values for a window from `StageStats.take_window`."""
     count = {event: counts.get(event, 0)
-             for event in ('received', 'processed', 'dropped', 'bad', 'errors', 'with_hand')}
+             for event in ('received', 'processed', 'dropped', 'bad', 'errors', 'with_hand',
+                           'objects')}
     line = (f"{count['received']} received, {count['processed']} processed "
             f"({count['processed'] / period_s:.1f} Hz), {count['dropped']} dropped, "
-            f"{count['bad']} bad, {count['errors']} failed, {count['with_hand']} with a hand")
+            f"{count['bad']} bad, {count['errors']} failed, {count['with_hand']} with a hand, "
+            f"{count['objects']} object meshes")
     values = {f'{event}_in_window': str(n) for event, n in count.items()}
     values['window_s'] = f'{period_s:g}'
     for stage, (median, p90, _) in latency_ms.items():

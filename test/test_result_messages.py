@@ -159,7 +159,7 @@ def test_other_hands_get_marker_ids_and_a_later_frame_deletes_them():
     result.hands.append(other)
     result.other_objects = [HandObject(other, meshes[1], 'ok')]
     messages = result_messages(HEADER, result)
-    assert messages.problems == [] and messages.marker_ids == 2
+    assert messages.problems == [] and messages.marker_ids == 2 and messages.object_meshes == 2
     assert [_marker(m).id for m in (messages.hand_marker, messages.object_marker)] == [0, 0]
     (hand_1,), (object_1,) = messages.other_hand_markers, messages.other_object_markers
     hand_1, object_1 = _marker(hand_1), _marker(object_1)
@@ -185,6 +185,7 @@ def test_a_bad_other_hand_is_refused_with_its_id():
     result.other_objects = [HandObject(other, None, 'empty level set')]
     messages = result_messages(HEADER, result)
     assert messages.problems == ['hand (id 1) not published: non-finite c_T_w']
+    assert messages.object_meshes == 0
     assert _marker(messages.other_hand_markers[0]).action == Marker.DELETE
     assert _marker(messages.hand_marker).action == Marker.ADD
 

@@ -61,5 +61,5 @@ def test_window_summary_names_every_count():
     line, values = window_summary({'detect': (12.0, 15.0, 3)}, {'received': 30, 'dropped': 27,
                                                                 'processed': 3}, 5.0)
     assert line.startswith('30 received, 3 processed (0.6 Hz), 27 dropped, 0 bad, 0 failed')
-    assert 'detect 12/15' in line
+    assert 'detect 12/15' in line and '0 with a hand, 0 object meshes' in line
     assert values['detect_ms_p90'] == '15.0' and values['bad_in_window'] == '0'
