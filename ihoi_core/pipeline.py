@@ -12,7 +12,7 @@ from ihoi_core.hand_fit import (HandFit, HandFitConfig, fit_hand, posed_keypoint
 from ihoi_core.hand_mesh import hand_mesh, mirror_faces
 from ihoi_core.hand_model import mirror_wrist_points
 from ihoi_core.mediapipe_hands import DetectorConfig, HandDetection, MediaPipeHands
-from ihoi_core.refine import RefineConfig, refine_hand
+from ihoi_core.refine import RefineConfig, refine_hand, warm_up_refinement
 from ihoi_core.types import (CameraIntrinsics, HandObject, HandResult, InputError, ObjectModel,
                              PipelineResult)
 
@@ -79,6 +79,8 @@ class Pipeline:
         self.object_model = object_model
         self.detector = detector or MediaPipeHands(config.detector)
         self.mesh = hand_mesh()
+        if config.refine and object_model is not None:
+            warm_up_refinement(self.mesh)
 
     def __call__(self, image_rgb: np.ndarray,
                  intrinsics: CameraIntrinsics | None = None) -> PipelineResult:

@@ -152,3 +152,22 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
         out_T[:3, :3] = axis_angle_to_matrix(rvec).double().numpy()
         out_T[:3, 3] = trans.double().numpy()
     return RefineResult(art.detach().double().numpy(), out_T, start or end, end)
+
+
+def warm_up_refinement(mesh: HandMesh) -> None:
+    """Run one refinement step on a made-up hand and ball: the first refinement of a process
+    costs about 1.5 s more than the others (autograd and optimizer set-up), which the first
+    camera frame of a live node should not pay."""
+    intrinsics = CameraIntrinsics.default_for(640, 480)
+    c_T_w = np.eye(4)
+    c_T_w[2, 3] = 0.5
+    articulation = np.zeros((15, 3))
+    _, w_keypoints = forward_kinematics(torch.zeros(1, 15, 3), 1.0)
+    keypoints_2d = intrinsics.project(w_keypoints[0].numpy() + c_T_w[:3, 3])
+    c_centre = torch.tensor([0.07, 0.0, 0.5])
+
+    def ball(c_points: torch.Tensor) -> torch.Tensor:
+        return (c_points - c_centre).norm(dim=-1) - 0.03
+
+    refine_hand(mesh, articulation, 1.0, c_T_w, False, keypoints_2d, intrinsics, ball,
+                RefineConfig(iterations=1))

@@ -182,3 +182,20 @@ def test_refinement_moves_fingers_out_of_the_object_and_recomputes_it():
 def test_the_cli_offers_the_pipeline_hand_choices():
     from ihoi_core import cli, pipeline
     assert cli.HAND_CHOICES == pipeline.HAND_CHOICES
+
+
+def test_refinement_is_warmed_up_at_start_only_when_it_will_run(monkeypatch):
+    import ihoi_core.pipeline as pipeline_module
+    calls = []
+    monkeypatch.setattr(pipeline_module, 'warm_up_refinement', calls.append)
+    Pipeline(PipelineConfig(refine=True), _Sphere(), _KnownHands([]))
+    assert len(calls) == 1
+    Pipeline(PipelineConfig(refine=False), _Sphere(), _KnownHands([]))
+    Pipeline(PipelineConfig(refine=True), None, _KnownHands([]))  # hands only: never refines
+    assert len(calls) == 1
+
+
+def test_refinement_warm_up_runs_on_its_own():
+    from ihoi_core.hand_mesh import hand_mesh
+    from ihoi_core.refine import warm_up_refinement
+    warm_up_refinement(hand_mesh())
