@@ -99,3 +99,20 @@ def test_update_grid_follows_a_surface_that_moved_a_little():
     r = np.linalg.norm(verts - CENTRE, axis=1)
     assert np.abs(r - 0.39).max() < 2.0 / 64
     assert len(marching_cubes(after)[1]) == len(marching_cubes(full)[1])
+
+
+def test_only_the_pieces_near_the_hand_are_kept():
+    from ihoi_core.sdf.meshing import keep_components_near
+    left = lambda p: np.linalg.norm(p - [-0.5, 0, 0], axis=1) - 0.3  # noqa: E731
+    right = lambda p: np.linalg.norm(p - [0.5, 0, 0], axis=1) - 0.3  # noqa: E731
+    verts, faces = marching_cubes(dense_grid(
+        lambda p: np.minimum(left(p), right(p)).astype(np.float32), 33, 4096))
+    hand = np.array([[0.85, 0.0, 0.0], [0.9, 0.1, 0.0]])  # 5 cm from the right ball
+    near_verts, near_faces = keep_components_near(verts, faces, hand, max_gap=0.1)
+    assert near_verts[:, 0].min() > 0.1 and 0 < len(near_faces) < len(faces)
+    assert near_faces.max() == len(near_verts) - 1  # reindexed, nothing unused
+    far_hand = hand + [1.0, 0, 0]  # no piece within max_gap: the nearest one is kept
+    far_verts, _ = keep_components_near(verts, faces, far_hand, max_gap=0.1)
+    np.testing.assert_array_equal(far_verts, near_verts)
+    both_verts, both_faces = keep_components_near(verts, faces, hand, max_gap=2.0)
+    assert len(both_faces) == len(faces)

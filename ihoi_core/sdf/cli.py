@@ -52,6 +52,10 @@ def register(subparsers) -> None:
                    help='meshing band of every model (InferenceConfig.band_factor); the default '
                    '0.5 is exact for a true SDF, fair to every variant; the shipped default 0.1 '
                    'is faster and measured equal for ours')
+    e.add_argument('--max-gap-to-hand-m', type=float, default=None,
+                   help='keep only the mesh pieces within this distance of the conditioning '
+                   "hand, for every model (InferenceConfig.max_gap_to_hand_m; default: the "
+                   'shipped setting)')
     e.add_argument('--workers', type=int, default=1,
                    help='processes scoring samples in parallel, one torch thread each')
     e.set_defaults(func=_eval)
@@ -108,6 +112,8 @@ def _eval(args) -> int:
     torch.set_num_threads(args.threads)
     from ihoi_core.sdf.config import InferenceConfig
     inference = InferenceConfig(band_factor=args.band_factor)
+    if args.max_gap_to_hand_m is not None:
+        inference = replace(inference, max_gap_to_hand_m=args.max_gap_to_hand_m)
     models = {'ours': SDFObjectModel(args.weights or SHIPPED_WEIGHTS, inference)}
     if args.ablation_none:
         models['none'] = SDFObjectModel(args.ablation_none, inference)

@@ -119,6 +119,9 @@ class InferenceConfig:
     fallback_band_factor: float = 0.5  # meshed again with this when band_factor finds no surface
     max_points: int = 24000  # cap on queried points per image (bounds latency, see meshing.py)
     chunk_size: int = 4096  # query points per network call (larger chunks spill the caches)
+    # A held object touches its hand: keep only the mesh pieces that come within this distance
+    # of the conditioning hand's surface (the nearest piece when none does); None keeps all.
+    max_gap_to_hand_m: float | None = None
 
 
 def replace_fields(config, **changes):

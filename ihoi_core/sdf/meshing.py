@@ -190,21 +190,46 @@ def mesh_from_grid(grid: np.ndarray) -> tuple[Mesh | None, str]:
     return keep_large_components(*mesh), 'ok'
 
 
+def _face_components(n_verts: int, faces: np.ndarray) -> np.ndarray:
+    """(F,) connected-component label of each face (faces sharing a vertex are connected)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])  # two edges join a triangle
+    graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])),
+                       shape=(n_verts, n_verts))
+    _, labels = connected_components(graph, directed=False)
+    return labels[faces[:, 0]]
+
+
+def keep_faces(verts: np.ndarray, faces: np.ndarray, keep: np.ndarray) -> Mesh:
+    """The mesh of the faces where `keep` (F,) is True, without the vertices left unused."""
+    used = np.zeros(len(verts), bool)
+    used[faces[keep].ravel()] = True
+    remap = np.cumsum(used) - 1  # new index of each kept vertex, in the old order
+    return verts[used], remap[faces[keep]].astype(np.int32)
+
+
 def keep_large_components(verts: np.ndarray, faces: np.ndarray,
                           min_fraction: float = 0.1) -> Mesh:
     """Drop the small floating pieces: keep the connected components with at least
     min_fraction of the largest one's faces (coarse-to-fine leaves specks where a coarse level
     was interpolated)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])  # two edges join a triangle
-    graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])),
-                       shape=(len(verts), len(verts)))
-    _, labels = connected_components(graph, directed=False)
-    face_labels = labels[faces[:, 0]]
+    face_labels = _face_components(len(verts), faces)
     sizes = np.bincount(face_labels)
-    keep_faces = sizes[face_labels] >= min_fraction * sizes.max()
-    used = np.zeros(len(verts), bool)
-    used[faces[keep_faces].ravel()] = True
-    remap = np.cumsum(used) - 1  # new index of each kept vertex, in the old order
-    return verts[used], remap[faces[keep_faces]].astype(np.int32)
+    return keep_faces(verts, faces, sizes[face_labels] >= min_fraction * sizes.max())
+
+
+def keep_components_near(verts: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                         max_gap: float) -> Mesh:
+    """Keep the connected components that come within max_gap of any of `points` (the nearest
+    component when none does). verts and points in the same frame and unit."""
+    from scipy.spatial import cKDTree
+    face_labels = _face_components(len(verts), faces)
+    if face_labels.max() == 0:
+        return verts, faces
+    gap, _ = cKDTree(points).query(verts)  # (V,) distance of each vertex to the points
+    face_gap = gap[faces].min(1)
+    component_gap = np.full(face_labels.max() + 1, np.inf)
+    np.minimum.at(component_gap, face_labels, face_gap)
+    near = component_gap <= max(max_gap, component_gap.min())
+    return keep_faces(verts, faces, near[face_labels])

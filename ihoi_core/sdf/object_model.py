@@ -22,7 +22,7 @@ from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.crop import project
 from ihoi_core.sdf.dataset import Pose, hand_crop, model_keypoints_c
-from ihoi_core.sdf.meshing import mesh_from_grid, sparse_grid, update_grid
+from ihoi_core.sdf.meshing import keep_components_near, mesh_from_grid, sparse_grid, update_grid
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF, ImageFeatures
 from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh
 
@@ -176,6 +176,9 @@ class SDFObjectModel:
         c_verts = w_verts @ c_T_w[:3, :3].T + c_T_w[:3, 3]
         if not np.isfinite(c_verts).all():
             return None, 'non-finite mesh vertices (bad hand transform?)', None
+        if cfg.max_gap_to_hand_m is not None:
+            c_verts, faces = keep_components_near(c_verts, faces, hand.c_mesh_vertices,
+                                                  cfg.max_gap_to_hand_m)
         mesh = ObjectMesh(c_verts.astype(np.float32), np.ascontiguousarray(faces, np.int32))
         return mesh, 'ok', FixedField(grid, c_T_w, encoded)
 
