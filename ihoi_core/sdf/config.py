@@ -121,6 +121,12 @@ class InferenceConfig:
     chunk_size: int = 4096  # query points per network call (larger chunks spill the caches)
     # A held object touches its hand: keep only the mesh pieces that come within this distance
     # of the conditioning hand's surface (the nearest piece when none does); None keeps all.
+    # Off: with noisy hands the pieces away from the hand are often real. Paired against None
+    # on the training data's val split (`ihoi eval data/grasps_v1 --split val --conditions true
+    # noise1 mediapipe --max-gap-to-hand-m G`, 300 samples, 195 with a MediaPipe fit), F@5 /
+    # Chamfer mm:
+    #   G 0.01: true +0.005 / -0.6; noise 1x -0.003 / +2.7; MediaPipe fits -0.007 / +3.7
+    #   G 0.02: true +0.004 / -0.5; noise 1x -0.002 / +2.2; MediaPipe fits -0.002 / +3.0
     max_gap_to_hand_m: float | None = None
 
 
