@@ -88,6 +88,8 @@ def cmd_reconstruct(args) -> int:
                           f'{item.hand.reprojection_error_px:.1f} px, object: {item.status}'
                           for item in result.hand_objects()) or 'no hand'
         print(f'{name}: {found}; {result.timings_ms["total"]:.0f} ms -> {out}')
+        for problem in result.problems:
+            print(f'{name}: {problem}', file=sys.stderr)
     pipeline.close()
     return 1 if failures == len(args.images) else 0
 

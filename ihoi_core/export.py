@@ -48,6 +48,7 @@ def result_to_dict(result: PipelineResult) -> dict:
                            'object_mesh': _mesh_size(obj.mesh)}
                           for obj in result.other_objects],
         'timings_ms': {k: round(v, 3) for k, v in result.timings_ms.items()},
+        'problems': list(result.problems),
     }
 
 

@@ -104,7 +104,7 @@ class Pipeline:
                 objects = [HandObject(hand, None, result.object_status)
                            for hand in [result.hand, *others]]
             else:
-                objects = [self._object_for(image_rgb, intrinsics, hand, result, timings)
+                objects = [self._object_or_failure(image_rgb, intrinsics, hand, result, timings)
                            for hand in [result.hand, *others]]
             result.hand, result.object_mesh, result.object_status = \
                 objects[0].hand, objects[0].mesh, objects[0].status
@@ -121,11 +121,24 @@ class Pipeline:
             return intrinsics.scaled_to(w, h)
         return intrinsics
 
+    def _object_or_failure(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
+                           hand: HandResult, result: PipelineResult,
+                           timings: dict[str, float]) -> HandObject:
+        """_object_for, but a failure costs this hand's object only (noted in result.problems),
+        not the frame's other results."""
+        try:
+            return self._object_for(image_rgb, intrinsics, hand, result, timings)
+        except Exception as error:  # noqa: BLE001 (the hands and other objects stay good)
+            result.problems.append(f'{hand.handedness} hand: object stage failed: '
+                                   f'{type(error).__name__}: {error}')
+            return HandObject(hand, None, 'object stage failed')
+
     def _object_for(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics, hand: HandResult,
                     result: PipelineResult, timings: dict[str, float]) -> HandObject:
         """Reconstruct `hand`'s object (and refine the hand against it when configured).
 
-        A refined hand replaces `hand` in `result.hands`; stage times add up over the hands.
+        A refined hand replaces `hand` in `result.hands`; stage times add up over the hands. A
+        failing refinement keeps the unrefined hand and its object (noted in result.problems).
         """
         start = time.perf_counter()
         if not self.config.refine:
@@ -137,12 +150,17 @@ class Pipeline:
         if sdf_fn is None:
             return HandObject(hand, mesh, status)
         start = time.perf_counter()
-        refined = self._refine(hand, sdf_fn, intrinsics)
+        try:
+            refined = self._refine(hand, sdf_fn, intrinsics)
+            # As the paper: the SDF was fixed while refining; recompute it once (near the first
+            # surface only, which is what a refined hand can move).
+            new_mesh, new_status, _ = self.object_model.reconstruct_with_field(
+                image_rgb, intrinsics, refined, previous=sdf_fn)
+        except Exception as error:  # noqa: BLE001 (the first object is still good)
+            result.problems.append(f'{hand.handedness} hand: refinement failed, unrefined hand '
+                                   f'kept: {type(error).__name__}: {error}')
+            return HandObject(hand, mesh, status)
         result.hands[result.hands.index(hand)] = refined
-        # As the paper: the SDF was fixed while refining; recompute it once (near the first
-        # surface only, which is what a refined hand can move).
-        new_mesh, new_status, _ = self.object_model.reconstruct_with_field(
-            image_rgb, intrinsics, refined, previous=sdf_fn)
         if new_mesh is not None:  # else keep the first mesh rather than lose it
             mesh, status = new_mesh, new_status
         _add_ms(timings, 'refine', start)

@@ -112,6 +112,7 @@ class PipelineResult:
     object_status: str = 'no object model'  # why object_mesh is None, or 'ok'
     timings_ms: dict[str, float] = field(default_factory=dict)  # per stage, wall clock
     other_objects: list[HandObject] = field(default_factory=list)  # policy 'all': other hands
+    problems: list[str] = field(default_factory=list)  # what failed for one hand (to log)
 
     def hand_objects(self) -> list[HandObject]:
         """The chosen hand's object, then the other hands' (empty when no hand was chosen)."""

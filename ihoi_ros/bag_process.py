@@ -382,6 +382,7 @@ class _Run:
         self.exporter = None
         self._uncopyable = set()
         self._marker_ids = 1  # Marker ids the last frame used (see result_messages)
+        self._problems_seen: set[str] = set()
 
     def start(self, export_root: Path | None) -> None:
         for _, topic, msgtype in self.out_topics:
@@ -417,6 +418,10 @@ class _Run:
         summary.frames += 1
         summary.with_hand += messages.joint_state is not None
         summary.with_object += result.object_mesh is not None
+        for problem in result.problems:  # a hand's object that failed: each kind noted once
+            if problem not in self._problems_seen:
+                self._problems_seen.add(problem)
+                summary.notes.append(f'frame {summary.frames}: {problem} (noted once)')
         summary.pipeline_ms.append(float(result.timings_ms.get('total', 0.0)))
         summary.frame_ms.append((time.perf_counter() - start_s) * 1e3)
 

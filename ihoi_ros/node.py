@@ -210,7 +210,7 @@ class IhoiNode(Node):
         if settings.publish_debug_image and self._debug_image_pub.get_subscription_count():
             overlay = draw_overlay(image_rgb, result)  # ~20 ms at 720p: only when watched
         messages = result_messages(msg.header, result, overlay, self._marker_ids)
-        for problem in messages.problems:
+        for problem in [*result.problems, *messages.problems]:
             self._warn(problem)
         if not self._closing:
             self._publish(messages)

@@ -169,11 +169,12 @@ class TwoHandsPipeline(FakePipeline):
             other = copy_with(result.hand, handedness='left',
                               c_mesh_vertices=result.hand.c_mesh_vertices + 0.1)
             result.hands.append(other)
-            result.other_objects = [HandObject(other, None, 'empty level set')]
+            result.other_objects = [HandObject(other, None, 'object stage failed')]
+            result.problems.append('left hand: object stage failed: RuntimeError: fake')
         return result
 
 
-def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context):
+def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context, capfd):
     node = make_node(context, TwoHandsPipeline(), hand='all')
     probe = Probe(context)
     left_states = []
@@ -199,6 +200,7 @@ def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context):
                            (2, 1, Marker.DELETE), (2, 0, Marker.DELETE)]  # no object model
         assert len(probe.received['joint_states']) == 2  # the chosen hand only
         assert [m.header.stamp.sec for m in left_states] == [1]  # the left hand, while seen
+        assert 'left hand: object stage failed: RuntimeError: fake' in capfd.readouterr().err
     finally:
         executor.shutdown()
         node.destroy_node()

@@ -199,3 +199,41 @@ def test_refinement_warm_up_runs_on_its_own():
     from ihoi_core.hand_mesh import hand_mesh
     from ihoi_core.refine import warm_up_refinement
     warm_up_refinement(hand_mesh())
+
+
+class _FailsForSmallHands(_Sphere):
+    """The sphere model, but it raises for hands smaller than 250 px (and its field raises in
+    refinement when `field_fails`)."""
+
+    def __init__(self, field_fails=False):
+        super().__init__()
+        self.field_fails = field_fails
+
+    def reconstruct(self, image_rgb, intrinsics, hand):
+        if hand.box_size_px < 250:
+            raise RuntimeError('boom')
+        return super().reconstruct(image_rgb, intrinsics, hand)
+
+    def reconstruct_with_field(self, image_rgb, intrinsics, hand, previous=None):
+        mesh, status, field = super().reconstruct_with_field(image_rgb, intrinsics, hand, previous)
+        if not self.field_fails:
+            return mesh, status, field
+        return mesh, status, lambda c_points: field(c_points) * float('nan') + 1 / 0
+
+
+def test_a_failing_object_stage_costs_that_hand_only():
+    dets = [_detection('right', 0.05, 0.9), _detection('left', -0.05, 1.2)]
+    sizes = Pipeline(PipelineConfig(), None, _KnownHands(dets))(np.zeros((480, 640, 3), np.uint8))
+    assert min(h.box_size_px for h in sizes.hands) < 250 < max(h.box_size_px for h in sizes.hands)
+    result = Pipeline(PipelineConfig(hand='all'), _FailsForSmallHands(), _KnownHands(dets))(
+        np.zeros((480, 640, 3), np.uint8))
+    assert result.object_status == 'ok' and result.object_mesh is not None  # the large hand
+    (other,) = result.other_objects
+    assert other.mesh is None and other.status == 'object stage failed'
+    assert result.problems == ['right hand: object stage failed: RuntimeError: boom']
+    refined = Pipeline(PipelineConfig(hand='largest', refine=True),
+                       _FailsForSmallHands(field_fails=True), _KnownHands(dets))(
+        np.zeros((480, 640, 3), np.uint8))
+    assert refined.object_status == 'ok' and 'refine' not in refined.timings_ms
+    assert refined.problems == ['left hand: refinement failed, unrefined hand kept: '
+                                'ZeroDivisionError: division by zero']
