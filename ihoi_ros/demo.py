@@ -57,6 +57,9 @@ def _align(pos: int, size: int) -> int:
     return (pos + size - 1) // size * size
 
 
+QUIET_S = 0.05  # a frame's answer is complete once no message of it came for this long
+
+
 class Recorder:
     """Subscribes (raw CDR) to the node's outputs and groups them by the input stamp."""
 
@@ -67,7 +70,7 @@ class Recorder:
         from ihoi_ros.bag_play import message_class
         self.node = rclpy.create_node('ihoi_demo_recorder', context=context)
         self._lock = threading.Condition()
-        self._by_stamp: dict[tuple[int, int], dict[str, bytes]] = {}
+        self._by_stamp: dict[tuple[int, int], dict[str, list[bytes]]] = {}  # in arrival order
         self.topics = {f'/{node_name}/{suffix}': msgtype for _, suffix, msgtype in OUTPUT_TOPICS}
         self.subscriptions = [
             self.node.create_subscription(message_class(msgtype), topic,
@@ -79,33 +82,42 @@ class Recorder:
 
     def _on_message(self, topic: str, data: bytes) -> None:
         with self._lock:
-            self._by_stamp.setdefault(cdr_header_stamp(data), {})[topic] = bytes(data)
+            frame = self._by_stamp.setdefault(cdr_header_stamp(data), {})
+            frame.setdefault(topic, []).append(bytes(data))  # several Markers with two hands
             self._lock.notify_all()
 
     def matched(self) -> bool:
         return all(s.get_publisher_count() > 0 for s in self.subscriptions)
 
-    def wait_answer(self, stamp: tuple[int, int], timeout_s: float) -> dict[str, bytes]:
+    def wait_answer(self, stamp: tuple[int, int], timeout_s: float) -> dict[str, list[bytes]]:
         """The node's messages for the frame with `stamp` (once its markers and debug image came;
         whatever came after `timeout_s` otherwise). Removes them from the recorder."""
+        def received() -> int:
+            return sum(len(m) for m in self._by_stamp.get(stamp, {}).values())
+
         with self._lock:
             self._lock.wait_for(lambda: self._answer_topics <= set(self._by_stamp.get(stamp, ())),
                                 timeout_s)
-            time.sleep(0.02)  # the other topics of the frame were published just before
-            return self._by_stamp.pop(stamp, {})
+            # Topics do not arrive in publishing order: take the frame once 50 ms pass without
+            # another of its messages (waiting releases the lock, so they can come in).
+            while True:
+                count = received()
+                if not self._lock.wait_for(lambda: received() > count, QUIET_S):
+                    return self._by_stamp.pop(stamp, {})
 
 
-def _frame_record(index: int, answer: dict[str, bytes], frames_dir: Path) -> dict:
+def _frame_record(index: int, answer: dict[str, list[bytes]], frames_dir: Path) -> dict:
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import Image
 
     from ihoi_ros.image_conversion import image_to_rgb
     record = {'frame': index, 'answered': bool(answer), 'overlay': ''}
-    hand = next((d for t, d in answer.items() if t.endswith('/hand_mesh')), None)
-    obj = next((d for t, d in answer.items() if t.endswith('/object_mesh')), None)
+    # A frame's last Marker on each topic is id 0, the largest hand's (result_messages.py).
+    hand = next((d[-1] for t, d in answer.items() if t.endswith('/hand_mesh')), None)
+    obj = next((d[-1] for t, d in answer.items() if t.endswith('/object_mesh')), None)
     record['hand'] = hand is not None and marker_action(hand) != _MARKER_DELETE
     record['object'] = obj is not None and marker_action(obj) != _MARKER_DELETE
-    debug = next((d for t, d in answer.items() if t.endswith('/debug_image')), None)
+    debug = next((d[-1] for t, d in answer.items() if t.endswith('/debug_image')), None)
     if debug is not None:
         overlay = image_to_rgb(deserialize_message(debug, Image))
         path = frames_dir / f'{index:06d}.png'
@@ -195,9 +207,10 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
             if topic.name != image_topic:
                 return
             answer = recorder.wait_answer(cdr_header_stamp(message.data), timeout_s)
-            for out_topic, data in sorted(answer.items()):
+            for out_topic, messages in sorted(answer.items()):
                 writer.add_topic(out_topic, recorder.topics[out_topic])
-                writer.write(out_topic, message.timestamp_ns, data)
+                for data in messages:
+                    writer.write(out_topic, message.timestamp_ns, data)
             records.append(_frame_record(len(records), answer, frames_dir))
             mark = 'hand' if records[-1]['hand'] else 'no hand'
             print(f'frame {len(records) - 1}: {mark}', file=sys.stderr)

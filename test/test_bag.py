@@ -482,6 +482,19 @@ def test_demo_plays_to_the_live_node_and_records_everything(tmp_path, hand_rgb):
     assert len(out[f'{IMAGE_TOPIC}/compressed']) == 2
 
 
+@pytest.mark.skipif(not (DEV_IMAGES / 'ihoi_docs_demo_06.jpg').is_file(),
+                    reason='no two-hand photo in ../shared/dev_images')
+def test_demo_records_every_marker_of_a_two_hand_frame(tmp_path):
+    image = read_image_rgb(str(DEV_IMAGES / 'ihoi_docs_demo_06.jpg'))
+    write_input_bag(tmp_path / 'in', 'mcap', 'jpeg', [image])
+    run_demo(tmp_path / 'in', tmp_path / 'demo', domain_id=DOMAIN_ID, checkpoint='none')
+    out = read_bag(tmp_path / 'demo' / 'bag')
+    markers = [deserialize_message(d, Marker) for _, d in out[f'{NODE}/hand_mesh']]
+    assert sorted((m.id, m.action) for m in markers) == [(0, Marker.ADD), (1, Marker.ADD)]
+    assert len(out[f'{NODE}/left/hand_joint_states']) == 1
+    assert len(out[f'{NODE}/right/hand_joint_states']) == 1
+
+
 def test_cdr_peeks_agree_with_rclpy():
     marker = Marker(ns='hand_odd_length', id=3, action=Marker.DELETE)
     marker.header.frame_id, marker.header.stamp.sec, marker.header.stamp.nanosec = 'cam', 7, 9
