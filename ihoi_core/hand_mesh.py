@@ -126,7 +126,7 @@ class Skinning:
     def pose(self, w_T_j: torch.Tensor, scale: torch.Tensor | float = 1.0) -> torch.Tensor:
         """Posed vertices (B, V, 3) from joint frames w_T_j (B, 16, 4, 4) at scale 1."""
         skin_T = (w_T_j @ self.rest_T_j_inv)[:, :, :3]  # (B, 16, 3, 4) rest -> posed, per bone
-        per_bone = skin_T @ self.rest_vertices_h.T  # (B, 16, 3, V): every vertex moved by every bone
+        per_bone = skin_T @ self.rest_vertices_h.T  # (B, 16, 3, V): each vertex moved by each bone
         posed = torch.einsum('vj,bjkv->bvk', self.weights, per_bone)  # blended by the weights
         scale_t = torch.as_tensor(scale, dtype=posed.dtype).reshape(-1, 1, 1)
         return posed * scale_t
