@@ -5,6 +5,8 @@ ihoi_node:
     image_topic: image  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
     camera_info_topic: camera_info  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy below
     hand: all  # which hands get an object: all (each its own), largest, right or left
+    max_hands: 2  # hands MediaPipe looks for per frame (1 for a single operator)
+    tracking: false  # MediaPipe's video mode (follow hands between frames); false = detect each
     fx: 0.0  # fallback intrinsics in pixels until a CameraInfo arrives; 0 = default:
     fy: 0.0  # focal length = the longer image side, principal point = the image centre
     cx: 0.0

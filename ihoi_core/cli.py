@@ -44,9 +44,13 @@ def _intrinsics(args, width: int, height: int):
 
 def build_pipeline(args):
     """Pipeline from the common CLI flags; raises FileNotFoundError/ValueError with a message."""
+    from ihoi_core.mediapipe_hands import DetectorConfig
     from ihoi_core.object_loading import load_object_model
     from ihoi_core.pipeline import Pipeline, PipelineConfig
-    return Pipeline(PipelineConfig(hand=args.hand, refine=args.refine),
+    tracking = getattr(args, 'tracking', False)  # bench only: the node's video mode
+    detector = DetectorConfig(max_num_hands=getattr(args, 'max_hands', 2),
+                              static_image_mode=not tracking, retry_padded=not tracking)
+    return Pipeline(PipelineConfig(hand=args.hand, refine=args.refine, detector=detector),
                     load_object_model(args.checkpoint, args.mesh_resolution))
 
 
@@ -116,6 +120,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument('--image', default='', help='image to time instead of the embedded sample')
     p.add_argument('--repeats', type=int, default=30, help='timed runs after 3 warm-up runs')
     p.add_argument('--json', default='', help='also write the figures to this JSON file')
+    p.add_argument('--max-hands', type=int, default=2, help='hands MediaPipe looks for (node: '
+                   'max_hands)')
+    p.add_argument('--tracking', action='store_true', help="MediaPipe's video mode, as the node's "
+                   'tracking parameter (the repeated image is then tracked)')
     _add_pipeline_args(p)
     p.set_defaults(func=cmd_bench)
     from ihoi_core.data import cli as data_cli  # data generate / preview / bench

@@ -49,6 +49,8 @@ class NodeSettings:
     image_topic: str = 'image'  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
     camera_info_topic: str = 'camera_info'  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy
     hand: str = 'all'  # which hands get an object: all, largest, right or left
+    max_hands: int = 2  # hands MediaPipe looks for per frame
+    tracking: bool = False  # MediaPipe's video mode: follow tracked hands, detect only when lost
     fx: float = 0.0  # fallback intrinsics (pixels) until a CameraInfo arrives; 0 = default
     fy: float = 0.0
     cx: float = 0.0
@@ -78,6 +80,15 @@ DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change c
                     'its object; id 0 and the joint states, keypoints and wrist pose are the '
                     'largest hand), or only the largest, the largest right or the largest left',
         additional_constraints=f'one of {", ".join(HAND_CHOICES)}'),
+    'max_hands': ParameterDescriptor(
+        description='Hands MediaPipe looks for per frame (1 for a single operator: with '
+                    'tracking, that halves the detection time)', read_only=True,
+        integer_range=[IntegerRange(from_value=1, to_value=4)]),
+    'tracking': ParameterDescriptor(
+        description="MediaPipe's video mode: tracked hands are followed from frame to frame and "
+                    'the palm detector runs only while fewer than max_hands are tracked. For '
+                    'camera streams and bag replay in order; off = detect on every frame',
+        read_only=True),
     'fx': ParameterDescriptor(description=f'Fallback focal length x, pixels; {_DEFAULT_NOTE}',
                               floating_point_range=[_FOCAL_RANGE]),
     'fy': ParameterDescriptor(description=f'Fallback focal length y, pixels; {_DEFAULT_NOTE}',
@@ -336,6 +347,7 @@ def parameter_problem(name: str, value) -> str:
 
 def build_pipeline(settings: NodeSettings):
     """ihoi_core's Pipeline for these settings; StartupError (one line) when it cannot be built."""
+    from ihoi_core.mediapipe_hands import DetectorConfig
     from ihoi_core.pipeline import Pipeline, PipelineConfig
     try:
         object_model = load_object_model(settings.checkpoint, settings.mesh_resolution)
@@ -344,8 +356,13 @@ def build_pipeline(settings: NodeSettings):
     except Exception as error:  # noqa: BLE001 (anything else is still one line, not a traceback)
         raise StartupError(f'cannot load the object model checkpoint {settings.checkpoint!r}: '
                            f'{type(error).__name__}: {error}') from None
+    # Tracking keeps MediaPipe's state between frames; the padded retry (a 2x image) would mix
+    # other coordinates into it, so it is off while tracking.
+    detector = DetectorConfig(max_num_hands=settings.max_hands,
+                              static_image_mode=not settings.tracking,
+                              retry_padded=not settings.tracking)
     config = PipelineConfig(hand=settings.hand, max_image_pixels=settings.max_image_pixels,
-                            refine=settings.refine,
+                            detector=detector, refine=settings.refine,
                             refinement=RefineConfig(iterations=settings.refine_iterations))
     try:
         return Pipeline(config, object_model)

@@ -487,3 +487,20 @@ def assert_finite(msg):
                     assert_finite(item)
                 elif isinstance(item, float):
                     assert np.isfinite(item), name
+
+
+@pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason='ihoi_core/assets/sample_hand.png missing')
+def test_tracking_parameters_reach_mediapipe_and_follow_a_moving_hand():
+    from ihoi_core.image_io import read_image_rgb
+    from ihoi_ros.node import build_pipeline
+    pipeline = build_pipeline(NodeSettings(checkpoint='none', max_hands=1, tracking=True))
+    try:
+        detector = pipeline.config.detector
+        assert (detector.max_num_hands, detector.static_image_mode, detector.retry_padded) == \
+            (1, False, False)
+        image = read_image_rgb(str(SAMPLE_IMAGE))
+        for shift in range(0, 40, 8):  # a hand moving 8 px per frame: tracked in every one
+            result = pipeline(np.roll(image, shift, axis=1))
+            assert len(result.hands) == 1 and result.hand.reprojection_error_px < 10.0
+    finally:
+        pipeline.close()
