@@ -29,6 +29,15 @@ def _add_pipeline_args(parser: argparse.ArgumentParser) -> None:
     _add_camera_args(parser)
 
 
+def add_detector_args(parser: argparse.ArgumentParser) -> None:
+    """--max-hands and --tracking, for frames in order (a bag, a repeated bench image)."""
+    parser.add_argument('--max-hands', type=int, default=2, choices=(1, 2, 3, 4),
+                        help='hands MediaPipe looks for per frame (the node\'s max_hands)')
+    parser.add_argument('--tracking', action='store_true',
+                        help="MediaPipe's video mode, as the node's tracking parameter: hands "
+                             'are followed from frame to frame (frames in order)')
+
+
 def _intrinsics(args, width: int, height: int):
     from ihoi_core.types import CameraIntrinsics
     values = [args.fx, args.fy, args.cx, args.cy]
@@ -47,7 +56,7 @@ def build_pipeline(args):
     from ihoi_core.mediapipe_hands import DetectorConfig
     from ihoi_core.object_loading import load_object_model
     from ihoi_core.pipeline import Pipeline, PipelineConfig
-    tracking = getattr(args, 'tracking', False)  # bench only: the node's video mode
+    tracking = getattr(args, 'tracking', False)  # bench and bag: the node's video mode
     detector = DetectorConfig(max_num_hands=getattr(args, 'max_hands', 2),
                               static_image_mode=not tracking, retry_padded=not tracking)
     return Pipeline(PipelineConfig(hand=args.hand, refine=args.refine, detector=detector),
@@ -120,10 +129,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument('--image', default='', help='image to time instead of the embedded sample')
     p.add_argument('--repeats', type=int, default=30, help='timed runs after 3 warm-up runs')
     p.add_argument('--json', default='', help='also write the figures to this JSON file')
-    p.add_argument('--max-hands', type=int, default=2, help='hands MediaPipe looks for (node: '
-                   'max_hands)')
-    p.add_argument('--tracking', action='store_true', help="MediaPipe's video mode, as the node's "
-                   'tracking parameter (the repeated image is then tracked)')
+    add_detector_args(p)
     _add_pipeline_args(p)
     p.set_defaults(func=cmd_bench)
     from ihoi_core.data import cli as data_cli  # data generate / preview / bench

@@ -9,7 +9,7 @@ import argparse
 import signal
 import sys
 
-from ihoi_core.cli import _add_pipeline_args, build_pipeline, make_parser
+from ihoi_core.cli import _add_pipeline_args, add_detector_args, build_pipeline, make_parser
 from ihoi_ros.bag_io import BagError  # no rclpy or rosbags import at module level
 
 
@@ -40,6 +40,7 @@ def _add_bag_parser(sub) -> None:
                    help='skip frames that cannot be decoded instead of stopping')
     p.add_argument('--overwrite', action='store_true',
                    help='delete an earlier output (and --export folder) first')
+    add_detector_args(p)
     _add_pipeline_args(p)
     p.set_defaults(func=cmd_bag)
 

@@ -264,6 +264,17 @@ def test_cli_exit_code_and_message_on_a_truncated_bag(tmp_path, capsys):
     assert read_bag(tmp_path / 'out')[f'{NODE}/hand_mesh']
 
 
+def test_cli_bag_with_tracking_finds_the_hand_frames(tmp_path, hand_rgb, capsys):
+    from ihoi_ros.cli import main
+    frames = frames_with_hands(hand_rgb) + frames_with_hands(hand_rgb)
+    write_input_bag(tmp_path / 'in', 'mcap', 'raw', [f for f, _ in frames])
+    assert main(['bag', str(tmp_path / 'in'), '-o', str(tmp_path / 'out'), '--checkpoint',
+                 'none', '--no-debug-image', '--max-hands', '1', '--tracking']) == 0
+    out = read_bag(tmp_path / 'out')
+    markers = [deserialize_message(d, Marker) for _, d in out[f'{NODE}/hand_mesh']]
+    assert [m.action == Marker.ADD for m in markers] == [has_hand for _, has_hand in frames]
+
+
 def test_mcap_without_its_summary_yields_every_zstd_chunk_then_an_error(tmp_path):
     store = jazzy_typestore()
     writer = Writer(tmp_path / 'in', version=9, storage_plugin=StoragePlugin.MCAP)
