@@ -56,15 +56,14 @@ def build_pipeline(args):
     from ihoi_core.mediapipe_hands import DetectorConfig
     from ihoi_core.object_loading import load_object_model
     from ihoi_core.pipeline import Pipeline, PipelineConfig
-    tracking = getattr(args, 'tracking', False)  # bench and bag: the node's video mode
-    detector = DetectorConfig(max_num_hands=getattr(args, 'max_hands', 2),
-                              static_image_mode=not tracking, retry_padded=not tracking)
+    detector = DetectorConfig.for_frames(getattr(args, 'max_hands', 2),  # bench and bag only
+                                         getattr(args, 'tracking', False))
     return Pipeline(PipelineConfig(hand=args.hand, refine=args.refine, detector=detector),
                     load_object_model(args.checkpoint, args.mesh_resolution))
 
 
 def cmd_reconstruct(args) -> int:
-    from ihoi_core.export import result_to_dict, write_mesh
+    from ihoi_core.export import result_to_dict, write_result_meshes
     from ihoi_core.image_io import read_image_rgb
     from ihoi_core.overlay import draw_overlay
     from ihoi_core.types import InputError
@@ -86,11 +85,7 @@ def cmd_reconstruct(args) -> int:
         for stale in out.glob('*.ply'):  # an earlier run's meshes must not pass for this one's
             if re.fullmatch(r'(hand|object)(_\d+)?\.ply', stale.name):
                 stale.unlink()
-        for rank, item in enumerate(result.hand_objects()):  # the chosen hand, then the others
-            suffix = f'_{rank}' if rank else ''
-            write_mesh(out / f'hand{suffix}.ply', item.hand.c_mesh_vertices, item.hand.mesh_faces)
-            if item.mesh is not None:
-                write_mesh(out / f'object{suffix}.ply', item.mesh.c_vertices, item.mesh.faces)
+        write_result_meshes(out, result)
         draw = draw_overlay(image, result)
         import cv2
         cv2.imwrite(str(out / 'overlay.png'), draw[..., ::-1])

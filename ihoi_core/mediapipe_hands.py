@@ -16,6 +16,14 @@ class DetectorConfig:
     static_image_mode: bool = True  # True: detect on every frame (no tracking state between frames)
     retry_padded: bool = True  # when nothing is found, retry once on the image padded to 2x size
 
+    @classmethod
+    def for_frames(cls, max_num_hands: int = 2, tracking: bool = False) -> 'DetectorConfig':
+        """The settings for a stream of frames: with tracking, MediaPipe's video mode follows
+        the hands between frames, and the padded retry (a 2x image) is off, since it would mix
+        other coordinates into the tracking state."""
+        return cls(max_num_hands=max_num_hands, static_image_mode=not tracking,
+                   retry_padded=not tracking)
+
 
 @dataclass
 class HandDetection:

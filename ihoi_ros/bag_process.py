@@ -238,16 +238,11 @@ class _FrameExporter:
     def write(self, frame: int, message: BagMessage, header, result, overlay_rgb) -> None:
         import cv2
 
-        from ihoi_core.export import result_to_dict, write_mesh
+        from ihoi_core.export import result_to_dict, write_result_meshes
         folder = self.root / f'{frame:06d}'
         folder.mkdir()
-        for rank, item in enumerate(result.hand_objects() if result is not None else []):
-            suffix = f'_{rank}' if rank else ''  # the chosen hand, then the others (policy all)
-            write_mesh(folder / f'hand{suffix}.{self.mesh_format}', item.hand.c_mesh_vertices,
-                       item.hand.mesh_faces)
-            if item.mesh is not None:
-                write_mesh(folder / f'object{suffix}.{self.mesh_format}', item.mesh.c_vertices,
-                           item.mesh.faces)
+        if result is not None:
+            write_result_meshes(folder, result, self.mesh_format)
         if overlay_rgb is not None:
             cv2.imwrite(str(folder / 'overlay.png'), overlay_rgb[:, :, ::-1])
         info = result_to_dict(result) if result is not None else {'hand': None}

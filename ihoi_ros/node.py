@@ -356,13 +356,10 @@ def build_pipeline(settings: NodeSettings):
     except Exception as error:  # noqa: BLE001 (anything else is still one line, not a traceback)
         raise StartupError(f'cannot load the object model checkpoint {settings.checkpoint!r}: '
                            f'{type(error).__name__}: {error}') from None
-    # Tracking keeps MediaPipe's state between frames; the padded retry (a 2x image) would mix
-    # other coordinates into it, so it is off while tracking.
-    detector = DetectorConfig(max_num_hands=settings.max_hands,
-                              static_image_mode=not settings.tracking,
-                              retry_padded=not settings.tracking)
     config = PipelineConfig(hand=settings.hand, max_image_pixels=settings.max_image_pixels,
-                            detector=detector, refine=settings.refine,
+                            detector=DetectorConfig.for_frames(settings.max_hands,
+                                                               settings.tracking),
+                            refine=settings.refine,
                             refinement=RefineConfig(iterations=settings.refine_iterations))
     try:
         return Pipeline(config, object_model)

@@ -21,6 +21,7 @@ from visualization_msgs.msg import Marker
 
 from ihoi_core.geometry import quaternion_xyzw_from_matrix
 from ihoi_core.hand_model import ARTICULATION_NAMES
+from ihoi_core.pipeline import choose_hand
 from ihoi_core.types import HandResult, ObjectMesh, PipelineResult
 from ihoi_ros.image_conversion import rgb_to_image_fields
 
@@ -115,8 +116,7 @@ def _by_side(header, result: PipelineResult, problems: list[str]) -> dict:
     messages = {}
     reported = [result.hand, *(item.hand for item in result.other_objects)]  # checked already
     for side in SIDES:
-        seen = [h for h in result.hands if h.handedness == side]
-        hand = max(seen, key=lambda h: h.box_size_px, default=None)
+        hand = choose_hand(result.hands, side)
         hand = _publishable_hand(hand, [] if any(hand is h for h in reported) else problems,
                                  f' ({side})')
         if hand is not None:

@@ -111,9 +111,8 @@ def _eval(args) -> int:
     from ihoi_core.sdf.object_model import SDFObjectModel
     torch.set_num_threads(args.threads)
     from ihoi_core.sdf.config import InferenceConfig
-    inference = InferenceConfig(band_factor=args.band_factor)
-    if args.max_gap_to_hand_m is not None:
-        inference = replace(inference, max_gap_to_hand_m=args.max_gap_to_hand_m)
+    inference = replace_fields(InferenceConfig(band_factor=args.band_factor),
+                               max_gap_to_hand_m=args.max_gap_to_hand_m)
     models = {'ours': SDFObjectModel(args.weights or SHIPPED_WEIGHTS, inference)}
     if args.ablation_none:
         models['none'] = SDFObjectModel(args.ablation_none, inference)
