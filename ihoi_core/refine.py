@@ -38,6 +38,9 @@ class RefineConfig:
     lr_translation_m: float = 0.005  # Adam step size of the wrist translation, metres
     tau_m: float = 0.01  # contact points nearer than this to the object are pulled onto it
     epsilon_m: float = 0.001  # contact margin: a gap this small counts as touching
+    # Contact-region points (finger pads, palm) may sit this deep inside the object without
+    # penalty, and the contact term pulls them into that band: skin that presses on an object.
+    contact_depth_m: float = 0.0
     # The predicted field is shallow where fingers overlap the object (1-2 mm deep over many
     # vertices), so at weight 1 the keypoint term dominated and intersection rose against the
     # fixed field. `ihoi eval-refine --level 1.0 --max-samples 150`, intersection volume cm³
@@ -111,6 +114,8 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
     uv = torch.tensor(keypoints_2d, dtype=dtype)
     box = float(max(np.ptp(keypoints_2d, axis=0).max(), 1.0)) * 0.05
 
+    allowed_mm = torch.zeros(len(ids), dtype=dtype)
+    allowed_mm[:n_contact] = config.contact_depth_m * 1000.0
     fixed_c_R_w = None if config.optimize_wrist else axis_angle_to_matrix(rvec).detach()
 
     def losses() -> dict[str, torch.Tensor]:
@@ -119,9 +124,12 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
         w_v = skinning.pose(w_T_j, scale)[0] * w_mirror
         c_v = w_v @ c_R_w.T + trans
         d_mm = sdf_fn(c_v) * 1000.0
-        penetration = torch.relu(-d_mm).sum() / n_contact
-        near = (d_mm[:n_contact].detach().abs() < config.tau_m * 1000.0).to(dtype)
-        gap = torch.relu(d_mm[:n_contact].abs() - config.epsilon_m * 1000.0)
+        penetration = torch.relu(-d_mm - allowed_mm).sum() / n_contact
+        d_contact = d_mm[:n_contact]
+        near = (d_contact.detach().abs() < config.tau_m * 1000.0).to(dtype)
+        gap = (torch.relu(d_contact - config.epsilon_m * 1000.0)
+               + torch.relu(-d_contact - max(config.contact_depth_m * 1000.0,
+                                              config.epsilon_m * 1000.0)))
         contact = (near * gap).sum() / near.sum().clamp_min(1.0)
         c_kp = (w_kp[0] * (scale * w_mirror)) @ c_R_w.T + trans
         proj = torch.stack([intrinsics.fx * c_kp[:, 0] / c_kp[:, 2] + intrinsics.cx,

@@ -85,3 +85,25 @@ def test_refinement_works_after_the_skeleton_was_first_built_in_inference_mode()
     out = refine_hand(hand_mesh(), art, 1.0, c_T_w, False, uv, INTR, sdf_fn,
                       RefineConfig(iterations=2))
     assert out.loss_end['penetration'] < out.loss_start['penetration']
+
+
+def test_contact_depth_keeps_finger_pads_pressed_on_the_object():
+    """With contact_depth_m the pads may stay a little inside (and so keep touching), while
+    the deep penetration is still removed; without it the fixture's hand lets go of the ball."""
+    art, c_T_w, uv, sdf_fn = _scene()
+    mesh = hand_mesh()
+    pads = np.unique(np.concatenate(list(mesh.contact_regions.values())))
+    others = np.setdiff1d(np.arange(len(mesh.rest_vertices)), pads)
+
+    def depth_mm(articulation):
+        return -1000 * sdf_fn(torch.tensor(mesh.pose_np(articulation) + c_T_w[:3, 3])).numpy()
+
+    assert depth_mm(art).max() > 8.0
+    for contact_depth_m, touching in ((0.0, False), (0.002, True)):
+        out = refine_hand(mesh, art, 1.0, c_T_w, False, uv, INTR, sdf_fn,
+                          RefineConfig(iterations=40, contact_depth_m=contact_depth_m))
+        depth = depth_mm(out.articulation)
+        assert depth.max() < 3.5  # the 9 mm deep fingers came out
+        assert (depth[others] > 0).mean() < 0.005  # only the pads may stay inside
+        pressed = (depth[pads] > -1.0) & (depth[pads] < 1000 * contact_depth_m + 1.0)
+        assert (pressed.sum() >= 10) == touching

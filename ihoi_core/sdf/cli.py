@@ -79,6 +79,8 @@ def register(subparsers) -> None:
     r.add_argument('--w-penetration', type=float, help='default: RefineConfig')
     r.add_argument('--w-contact', type=float, help='default: RefineConfig')
     r.add_argument('--w-keypoints', type=float, help='default: RefineConfig')
+    r.add_argument('--contact-depth-mm', type=float,
+                   help='depth finger pads may press into the object (default: RefineConfig)')
     r.add_argument('--max-change-rad', type=float,
                    help='trust region of each articulation parameter (default: RefineConfig)')
     r.add_argument('--no-simulation', action='store_true',
@@ -141,6 +143,8 @@ def _eval_refine(args) -> int:
                             max_points=args.max_points, optimize_wrist=args.optimize_wrist,
                             w_penetration=args.w_penetration, w_contact=args.w_contact,
                             w_keypoints=args.w_keypoints,
+                            contact_depth_m=(None if args.contact_depth_mm is None
+                                             else args.contact_depth_mm / 1000.0),
                             max_change_rad=args.max_change_rad)
     level = args.level if args.level == 'mediapipe' else float(args.level)
     evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, level,
