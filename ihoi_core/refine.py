@@ -40,6 +40,16 @@ class RefineConfig:
     epsilon_m: float = 0.001  # contact margin: a gap this small counts as touching
     # Contact-region points (finger pads, palm) may sit this deep inside the object without
     # penalty, and the contact term pulls them into that band: skin that presses on an object.
+    # Meant to keep the object held in the simulation. Paired after - before at noise 1x, all
+    # runs by 27d47a6 (`ihoi eval-refine ... --contact-depth-mm D [--w-penetration P]`):
+    # keypoint error mm / intersection cm³ / F@5 / simulation mm
+    #   test, 512:   0          -7.1 / -0.75 (-42%) / +0.001 / +2.3 [-1.8, +6.3]
+    #                2 mm       -7.2 / -0.68 (-38%) / +0.002 / +0.8 [-3.0, +4.7]
+    #                2 mm, P 60 -7.0 / -0.82 (-46%) / +0.002 / +0.2 [-3.4, +4.0]
+    #   cones, 515:  0          -6.5 / -0.41 (-26%) / -0.000 / -0.4 [-4.1, +3.7]
+    #                2 mm, P 60 -6.4 / -0.32 (-21%) / -0.000 / +1.7 [-2.1, +6.2]
+    # The test-split gain in simulation does not carry to the held-out family, where
+    # intersection and simulation both get worse: off by default.
     contact_depth_m: float = 0.0
     # The predicted field is shallow where fingers overlap the object (1-2 mm deep over many
     # vertices), so at weight 1 the keypoint term dominated and intersection rose against the
@@ -63,7 +73,9 @@ class RefineConfig:
     # None: unbounded). Adam moves every parameter by about `lr` per step whatever its gradient,
     # so unbounded, 6 steps can straighten a whole finger to leave a shallow overlap. Paired
     # after - before at noise 1x (`ihoi eval-refine ... --max-change-rad X`, 9,400-iteration
-    # weights): keypoint error mm / intersection cm³ / F@5 / simulation mm
+    # weights, runs made before 420250b; its 1e-7 m meshing change alone moved the first
+    # simulation figure to +2.3, see simulation.py on its chaos):
+    # keypoint error mm / intersection cm³ / F@5 / simulation mm
     #   test, 512:   None -7.1 / -0.75 (-42%) / +0.001 / +4.1 [+0.1, +7.9]
     #                0.18 -4.7 / -0.54 (-30%) / +0.002 / +1.1 [-2.5, +4.7]
     #                0.12 -3.5 / -0.37 (-21%) / +0.003 / -1.3 [-4.4, +2.0]

@@ -63,6 +63,9 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
     condition = {0.5: 'noise0.5', 1.0: 'noise1', 1.5: 'noise1.5', 'mediapipe': 'mediapipe'}[level]
     mesh = hand_mesh()
     rows, picture = [], []
+    # Spread over the split (its samples come in object order, a few grasps of each object):
+    # the first scored sample at or after each of these indices.
+    picture_from = np.linspace(0, len(samples) - 1, PICTURE_SAMPLES).round().astype(int)
     bar = ProgressBar(len(samples))
     for i, sample in enumerate(samples):
         K = sample.K
@@ -102,7 +105,7 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
             row[tag] = {'epe_mm': float(epe), **scores, 'sim_mm': sim,
                         'contact': float(_contact(hand.c_mesh_vertices, fn)) if fn else 0.0}
         rows.append(row)
-        if len(picture) < PICTURE_SAMPLES:
+        if len(picture) < PICTURE_SAMPLES and i >= picture_from[len(picture)]:
             picture.append(_before_after_row(sample, intr, hand0, mesh0, hand1, mesh1))
         bar.update(i + 1, sample.object_id)
     bar.close()

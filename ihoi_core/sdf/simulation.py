@@ -18,6 +18,13 @@ with the parameters of Hasson et al.'s released simulation (obman_train, simulat
 An earlier version simulated 1 s with friction 0.8: then even the true objects in the true hands
 of our synthetic grasps fell (median 4.4 m over 40 test samples; they rest on the fingers
 without squeezing forces), so the metric could not tell grasps apart.
+
+The outcome is chaotic where the object rests on several contacts: moving the object mesh by
+1-14 micrometres before the run changed the displacement by more than 10 mm on 4 of 24 test
+samples at noise 1x; the range over the 5 starts was 4.1 mm on average (27d47a6). Compare
+runs paired per sample, over hundreds of samples, and made by the same code: the same 512
+samples before and after a meshing change that moved vertices by at most 1.2e-7 m (420250b)
+differed on 237 single results, and their mean by 1.3 mm.
 """
 from __future__ import annotations
 
