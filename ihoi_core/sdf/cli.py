@@ -89,6 +89,16 @@ def register(subparsers) -> None:
     r.add_argument('--threads', type=int, default=2)
     r.set_defaults(func=_eval_refine)
 
+    c = subparsers.add_parser('eval-ceiling', help="camera-frame scores of the true shape placed "
+                              "by the noisy hand pose (what the wrist's error alone costs)")
+    c.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
+    c.add_argument('--split', default='test', help='split to evaluate')
+    c.add_argument('-o', '--out', type=Path, required=True, help='report folder')
+    c.add_argument('--max-samples', type=int, default=520)
+    c.add_argument('--conditions', nargs='+', help='default: all of ihoi eval')
+    c.add_argument('--seed', type=int, default=0)
+    c.set_defaults(func=_eval_ceiling)
+
 
 def _train(args) -> int:
     from ihoi_core.sdf.checkpoint import export_weights
@@ -150,6 +160,17 @@ def _eval_refine(args) -> int:
     evaluate_refinement(args.data, args.out, model, args.split, args.max_samples, level,
                         config=config, seed=args.seed, simulate=not args.no_simulation)
     print((args.out / 'refine_report.md').read_text())
+    return 0
+
+
+def _eval_ceiling(args) -> int:
+    from ihoi_core.sdf.ceiling import CONDITIONS, evaluate_ceiling
+    conditions = args.conditions or list(CONDITIONS)
+    unknown = set(conditions) - set(CONDITIONS)
+    if unknown:
+        raise SystemExit(f'unknown conditions {sorted(unknown)}; choose from {CONDITIONS}')
+    evaluate_ceiling(args.data, args.out, args.split, conditions, args.max_samples, args.seed)
+    print((args.out / 'ceiling.md').read_text())
     return 0
 
 
