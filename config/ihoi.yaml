@@ -7,6 +7,7 @@ ihoi_node:
     hand: all  # which hands get an object: all (each its own), largest, right or left
     max_hands: 2  # hands MediaPipe looks for per frame (1 for a single operator)
     tracking: false  # MediaPipe's video mode (follow hands between frames); false = detect each
+    hand_length_m: 0.0  # the operator's hand, wrist to middle fingertip (metres); 0 = estimate
     fx: 0.0  # fallback intrinsics in pixels until a CameraInfo arrives; 0 = default:
     fy: 0.0  # focal length = the longer image side, principal point = the image centre
     cx: 0.0

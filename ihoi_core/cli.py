@@ -26,6 +26,10 @@ def _add_pipeline_args(parser: argparse.ArgumentParser) -> None:
                         help='test-time refinement of the hand against the object (slower)')
     parser.add_argument('--mesh-resolution', type=int, default=64, choices=(16, 32, 64, 128),
                         help='finest marching-cubes grid of the object mesh, cells per side')
+    parser.add_argument('--hand-length-m', type=float, default=None,
+                        help="the operator's hand length, wrist crease to middle fingertip, in "
+                             'metres (the node\'s hand_length_m): fixes the hand size, and so the '
+                             'depth of hand and object; default: estimated from the image')
     _add_camera_args(parser)
 
 
@@ -53,12 +57,15 @@ def _intrinsics(args, width: int, height: int):
 
 def build_pipeline(args):
     """Pipeline from the common CLI flags; raises FileNotFoundError/ValueError with a message."""
+    from ihoi_core.hand_fit import HandFitConfig
     from ihoi_core.mediapipe_hands import DetectorConfig
     from ihoi_core.object_loading import load_object_model
     from ihoi_core.pipeline import Pipeline, PipelineConfig
     detector = DetectorConfig.for_frames(getattr(args, 'max_hands', 2),  # bench and bag only
                                          getattr(args, 'tracking', False))
-    return Pipeline(PipelineConfig(hand=args.hand, refine=args.refine, detector=detector),
+    fit = HandFitConfig(hand_length_m=args.hand_length_m)
+    return Pipeline(PipelineConfig(hand=args.hand, refine=args.refine, detector=detector,
+                                   fit=fit),
                     load_object_model(args.checkpoint, args.mesh_resolution))
 
 

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 
 from ihoi_core.geometry import axis_angle_to_matrix_np, kabsch, make_transform
-from ihoi_core.hand_model import (PARENTS, articulation_limits, default_skeleton,
-                                  forward_kinematics_np)
+from ihoi_core.hand_model import (HAND_LENGTH_M, PARENTS, articulation_limits,
+                                  default_skeleton, forward_kinematics_np)
 from ihoi_core.types import CameraIntrinsics
 
 PALM_KEYPOINTS = (0, 5, 9, 13, 17)  # wrist and the four knuckles (MediaPipe order)
@@ -39,6 +39,19 @@ class HandFitConfig:
     pnp_refine: bool = True  # refine rotation and translation by iterative PnP on the 2D keypoints
     min_scale: float = 0.6  # smallest hand scale accepted (0.6 = 11 cm hand, a child's)
     max_scale: float = 1.5  # largest hand scale accepted
+    # The operator's hand length (wrist crease to middle fingertip, metres), if known: the fit
+    # uses it instead of the size estimated from MediaPipe's metric keypoints (off by 16% RMS on
+    # our renders). The fitted depth is no better for it on the renders (18% of the distance,
+    # median, either way): that error comes from MediaPipe's 2D keypoints (`python -m
+    # ihoi_core.sdf.fit_depth`). The object network gets the right hand size, though: `ihoi
+    # eval`'s mediapipe_known_size condition, F@5 +0.019 [+0.007, +0.032] on 347 test renders.
+    # None: estimate the size.
+    hand_length_m: float | None = None
+
+    def __post_init__(self):
+        if self.hand_length_m is not None and not 0.0 < self.hand_length_m < 0.4:
+            raise ValueError('hand_length_m is the hand length in metres (wrist to middle '
+                             f'fingertip, about 0.19 for an adult), got {self.hand_length_m}')
 
 
 @dataclass
@@ -138,7 +151,10 @@ def fit_hand(keypoints_2d: np.ndarray, world_keypoints: np.ndarray, handedness: 
     if left:  # mirror the observation so the right-hand model fits it
         uv[:, 0] = 2.0 * intrinsics.cx - uv[:, 0]
         c_shape = c_shape @ MIRROR_CAMERA
-    scale = float(np.clip(hand_scale(c_shape), config.min_scale, config.max_scale))
+    if config.hand_length_m:
+        scale = float(config.hand_length_m) / HAND_LENGTH_M
+    else:
+        scale = float(np.clip(hand_scale(c_shape), config.min_scale, config.max_scale))
     c_R_w, _ = kabsch(_REST_KEYPOINTS[list(PALM_KEYPOINTS)] * scale, c_shape[list(PALM_KEYPOINTS)])
     w_observed = (c_shape - c_shape[0]) @ c_R_w / scale  # wrist frame, scale 1
     articulation = inverse_kinematics(w_observed)

@@ -51,6 +51,7 @@ class NodeSettings:
     hand: str = 'all'  # which hands get an object: all, largest, right or left
     max_hands: int = 2  # hands MediaPipe looks for per frame
     tracking: bool = False  # MediaPipe's video mode: follow tracked hands, detect only when lost
+    hand_length_m: float = 0.0  # the operator's hand length, wrist to middle fingertip; 0 = guess
     fx: float = 0.0  # fallback intrinsics (pixels) until a CameraInfo arrives; 0 = default
     fy: float = 0.0
     cx: float = 0.0
@@ -89,6 +90,12 @@ DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change c
                     'the palm detector runs only while fewer than max_hands are tracked. For '
                     'camera streams and bag replay in order; off = detect on every frame',
         read_only=True),
+    'hand_length_m': ParameterDescriptor(
+        description="The operator's hand length in metres, wrist crease to middle fingertip "
+                    '(every hand gets it); one image cannot tell a small near hand from a large '
+                    'far one, so a known length puts the hand and its object at the right '
+                    'depth. 0 = estimate the size from the image', read_only=True,
+        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.4)]),
     'fx': ParameterDescriptor(description=f'Fallback focal length x, pixels; {_DEFAULT_NOTE}',
                               floating_point_range=[_FOCAL_RANGE]),
     'fy': ParameterDescriptor(description=f'Fallback focal length y, pixels; {_DEFAULT_NOTE}',
@@ -347,6 +354,7 @@ def parameter_problem(name: str, value) -> str:
 
 def build_pipeline(settings: NodeSettings):
     """ihoi_core's Pipeline for these settings; StartupError (one line) when it cannot be built."""
+    from ihoi_core.hand_fit import HandFitConfig
     from ihoi_core.mediapipe_hands import DetectorConfig
     from ihoi_core.pipeline import Pipeline, PipelineConfig
     try:
@@ -359,6 +367,7 @@ def build_pipeline(settings: NodeSettings):
     config = PipelineConfig(hand=settings.hand, max_image_pixels=settings.max_image_pixels,
                             detector=DetectorConfig.for_frames(settings.max_hands,
                                                                settings.tracking),
+                            fit=HandFitConfig(hand_length_m=settings.hand_length_m or None),
                             refine=settings.refine,
                             refinement=RefineConfig(iterations=settings.refine_iterations))
     try:

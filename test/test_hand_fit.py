@@ -70,3 +70,25 @@ def test_left_hand_is_the_mirror_of_the_right():
         np.testing.assert_allclose(fit_l.c_keypoints, c_left, atol=0.005)
         rot = fit_l.c_T_w[:3, :3]
         assert np.linalg.det(rot) == pytest.approx(1.0)
+
+
+def test_a_known_hand_length_fixes_the_size_and_the_depth_follows():
+    from ihoi_core.hand_fit import HandFitConfig
+    from ihoi_core.hand_model import HAND_LENGTH_M
+    from ihoi_core.sdf.dataset import Pose
+    from ihoi_core.sdf.evaluate import with_known_size
+    for _, art, scale, c_kp in _random_hands(2, 20):
+        uv = _project(c_kp)
+        wrong = (c_kp - c_kp.mean(0)) * 1.2  # MediaPipe's metric keypoints, 20% too large
+        guessed = fit_hand(uv, wrong, 'right', INTR)
+        assert guessed.scale == pytest.approx(1.2 * scale, rel=1e-6)
+        assert guessed.c_T_w[2, 3] > 1.15 * c_kp[0, 2]  # a larger hand, further away
+        config = HandFitConfig(hand_length_m=scale * HAND_LENGTH_M)
+        known = fit_hand(uv, wrong, 'right', INTR, config)
+        assert known.scale == pytest.approx(scale, rel=1e-9)
+        error_m = lambda fit: np.linalg.norm(fit.c_keypoints - c_kp, axis=1).mean()  # noqa: E731
+        assert error_m(guessed) > 0.05 and error_m(known) < 0.003  # the depth is right again
+        # ihoi eval's 'mediapipe_known_size' condition makes the same fit from the guessed one.
+        redone = with_known_size(Pose(guessed.articulation, guessed.scale, guessed.c_T_w), scale)
+        np.testing.assert_allclose(redone.c_T_w, known.c_T_w, atol=1e-4)
+        np.testing.assert_allclose(redone.articulation, known.articulation, atol=1e-9)

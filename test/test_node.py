@@ -504,3 +504,23 @@ def test_tracking_parameters_reach_mediapipe_and_follow_a_moving_hand():
             assert len(result.hands) == 1 and result.hand.reprojection_error_px < 10.0
     finally:
         pipeline.close()
+
+
+def test_hand_length_parameter_sets_the_fitted_size_and_the_depth():
+    from ihoi_core.hand_model import HAND_LENGTH_M
+    from ihoi_core.image_io import read_image_rgb
+    from ihoi_ros.node import build_pipeline
+    image = read_image_rgb(str(SAMPLE_IMAGE))
+    hands = {}
+    for length in (0.0, 0.15, 0.21):
+        pipeline = build_pipeline(NodeSettings(checkpoint='none', hand_length_m=length))
+        try:
+            hands[length] = pipeline(image).hand
+        finally:
+            pipeline.close()
+    assert hands[0.15].scale == pytest.approx(0.15 / HAND_LENGTH_M)
+    assert hands[0.21].scale == pytest.approx(0.21 / HAND_LENGTH_M)
+    # The same image: the larger hand must be further away, in proportion.
+    depth = {k: h.c_T_w[2, 3] for k, h in hands.items()}
+    assert depth[0.21] / depth[0.15] == pytest.approx(0.21 / 0.15, rel=0.02)
+    assert hands[0.0].scale != pytest.approx(hands[0.15].scale)  # 0: estimated, as before

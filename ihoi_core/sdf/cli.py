@@ -45,7 +45,7 @@ def register(subparsers) -> None:
     e.add_argument('--ablation-raw-pose', type=Path, help="weights of the 'raw_pose' ablation")
     e.add_argument('--max-samples', type=int, default=500, help='per split')
     e.add_argument('--conditions', nargs='*', help='subset of true noise0.5 noise1 noise1.5 '
-                   'mediapipe (default: all)')
+                   'mediapipe mediapipe_known_size (default: all)')
     e.add_argument('--seed', type=int, default=0)
     e.add_argument('--threads', type=int, default=2, help='torch threads (with --workers 1)')
     e.add_argument('--band-factor', type=float, default=0.5,

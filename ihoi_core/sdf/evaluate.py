@@ -3,7 +3,9 @@ the paper's metrics, for several hand-pose conditions, with bootstrap confidence
 
 Conditions: 'true' (the true hand pose), 'noise0.5' / 'noise1' / 'noise1.5' (Gaussian noise at
 that multiple of the measured MediaPipe-fit error, see noise.py; the same noisy pose for every
-method), and 'mediapipe' (the MediaPipe fit itself, on the samples where MediaPipe found the hand).
+method), 'mediapipe' (the MediaPipe fit itself, on the samples where MediaPipe found the hand),
+and 'mediapipe_known_size' (the same fit with the hand's true size given, as
+HandFitConfig.hand_length_m does for an operator whose hand was measured).
 Failures (no mesh) count as F = 0 and are left out of the Chamfer and intersection means; their
 rate is reported. Intersection volume is between the hand mesh in the conditioning pose and the
 predicted object: the plausibility of what the system outputs.
@@ -25,13 +27,14 @@ from pathlib import Path
 import numpy as np
 
 from ihoi_core.sdf.baseline import primitive_mesh
+from ihoi_core.sdf.dataset import Pose
 from ihoi_core.sdf.eval_data import EvalSample, hand_result, load_eval_samples, random_subset
 from ihoi_core.sdf.metrics import intersection_volume_cm3, point_metrics, sample_surface
 from ihoi_core.sdf.noise import PoseNoise, measure_estimator_error, noisy_pose
 from ihoi_core.sdf.object_model import SDFObjectModel
 from ihoi_core.sdf.progress import ProgressBar
 
-CONDITIONS = ('true', 'noise0.5', 'noise1', 'noise1.5', 'mediapipe')
+CONDITIONS = ('true', 'noise0.5', 'noise1', 'noise1.5', 'mediapipe', 'mediapipe_known_size')
 NOISE_LEVELS = {'true': 0.0, 'noise0.5': 0.5, 'noise1': 1.0, 'noise1.5': 1.5}
 METRICS = ('f5', 'f10', 'chamfer_mm', 'intersection_cm3', 'wrist_f5', 'wrist_f10',
            'wrist_chamfer_mm')
@@ -43,9 +46,21 @@ def condition_pose(sample: EvalSample, index: int, condition: str, noise: PoseNo
     """The conditioning pose of a sample under a condition (None: not applicable)."""
     if condition == 'mediapipe':
         return sample.mp_pose
+    if condition == 'mediapipe_known_size':
+        return None if sample.mp_pose is None else with_known_size(sample.mp_pose,
+                                                                   sample.true_pose.scale)
     level = NOISE_LEVELS[condition]
     rng = np.random.default_rng([seed, index, int(level * 1000)])
     return noisy_pose(sample.true_pose, noise, level, rng)
+
+
+def with_known_size(fit: Pose, scale: float) -> Pose:
+    """The keypoint fit `fit` had it been given the hand's scale: the fit is scale-equivariant
+    (the model keypoints scale with it, and scaling them and the translation together keeps
+    every projection), so only the translation changes, by scale / fit.scale."""
+    c_T_w = fit.c_T_w.copy()
+    c_T_w[:3, 3] *= scale / fit.scale
+    return Pose(fit.articulation, float(scale), c_T_w)
 
 
 def to_wrist(c_points: np.ndarray, c_T_w: np.ndarray) -> np.ndarray:
