@@ -28,8 +28,8 @@ def _add_pipeline_args(parser: argparse.ArgumentParser) -> None:
                         help='finest marching-cubes grid of the object mesh, cells per side')
     parser.add_argument('--hand-length-m', type=float, default=None,
                         help="the operator's hand length, wrist crease to middle fingertip, in "
-                             'metres (the node\'s hand_length_m): fixes the hand size, and so the '
-                             'depth of hand and object; default: estimated from the image')
+                             "metres (the node's hand_length_m), instead of MediaPipe's size "
+                             'estimate; default: estimated from the image')
     _add_camera_args(parser)
 
 

@@ -49,7 +49,7 @@ class HandFitConfig:
     hand_length_m: float | None = None
 
     def __post_init__(self):
-        if self.hand_length_m is not None and not 0.0 < self.hand_length_m < 0.4:
+        if self.hand_length_m is not None and not 0.0 < self.hand_length_m <= 0.4:
             raise ValueError('hand_length_m is the hand length in metres (wrist to middle '
                              f'fingertip, about 0.19 for an adult), got {self.hand_length_m}')
 
