@@ -41,7 +41,8 @@ class RefineConfig:
     # Contact-region points (finger pads, palm) may sit this deep inside the object without
     # penalty, and the contact term pulls them into that band: skin that presses on an object.
     # Meant to keep the object held in the simulation. Paired after - before at noise 1x, all
-    # runs by 27d47a6 (`ihoi eval-refine ... --contact-depth-mm D [--w-penetration P]`):
+    # runs by 27d47a6 (`ihoi eval-refine ... --contact-depth-mm D [--w-penetration P]`; the
+    # intervals are another bootstrap draw than the reports', so they differ a little):
     # keypoint error mm / intersection cm³ / F@5 / simulation mm
     #   test, 512:   0          -7.1 / -0.75 (-42%) / +0.001 / +2.3 [-1.8, +6.3]
     #                2 mm       -7.2 / -0.68 (-38%) / +0.002 / +0.8 [-3.0, +4.7]
