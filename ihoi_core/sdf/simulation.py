@@ -24,7 +24,9 @@ The outcome is chaotic where the object rests on several contacts: moving the ob
 samples at noise 1x; the range over the 5 starts was 4.1 mm on average (27d47a6). Compare
 runs paired per sample, over hundreds of samples, and made by the same code: the same 512
 samples before and after a meshing change that moved vertices by at most 1.2e-7 m (420250b)
-differed on 237 single results, and their mean by 1.3 mm.
+differed on 237 single results, and their mean by 1.3 mm. The torch thread count does the
+same: `ihoi eval-refine --level mediapipe` with 1 and with 2 threads gave a paired change of
++3.3 and +2.8 mm (130 of 347 "after" results differed).
 """
 from __future__ import annotations
 
