@@ -117,7 +117,8 @@ DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change c
                     '3.4); adds a second object pass per frame', read_only=True),
     'refine_iterations': ParameterDescriptor(
         description='Iteration budget of the refinement (Adam steps); more costs about 7 ms '
-                    'each', read_only=True, integer_range=[IntegerRange(from_value=1, to_value=200)]),
+                    'each', read_only=True,
+        integer_range=[IntegerRange(from_value=1, to_value=200)]),
     'publish_debug_image': ParameterDescriptor(
         description='Publish ~/debug_image, the image with the fitted hand drawn over it '
                     '(drawn only while something subscribes)'),
