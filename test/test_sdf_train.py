@@ -96,8 +96,16 @@ def test_evaluation_writes_the_report(fake_data, tmp_path):
     assert set(res) == {'true', 'noise1'}
     assert res['true']['primitive']['f10']['mean'] > 0  # the ellipsoid sits near the sphere
     assert 0.0 <= res['true']['ours']['no_mesh_rate'] <= 1.0
-    for name in ('report.json', 'report.md', 'robustness.png', 'contact_sheet_test.png'):
+    for name in ('report.json', 'report.md', 'robustness.png', 'contact_sheet_test.png',
+                 'contact_sheet_test_true_pose.png'):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_contact_sheet_samples_are_spread_over_the_split():
+    from ihoi_core.sdf.evaluate import sheet_samples
+    assert sheet_samples(520, 6) == {0, 104, 208, 311, 415, 519}
+    assert sheet_samples(3, 6) == {0, 1, 2} and sheet_samples(0, 6) == set()
+    assert sheet_samples(10, 0) == set()
 
 
 def test_evaluation_in_worker_processes_gives_the_same_records(fake_data):

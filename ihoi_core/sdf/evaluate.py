@@ -158,19 +158,29 @@ def _score_in_worker(index, sample, conditions, noise, seed, keep_meshes):
                                keep_meshes)
 
 
+def sheet_samples(count: int, wanted: int) -> set[int]:
+    """Indices of `wanted` of `count` samples, spread evenly: the samples come in object
+    order, a few grasps of each object, so the first ones would all show one object."""
+    if wanted <= 0 or count == 0:
+        return set()
+    return set(np.linspace(0, count - 1, min(wanted, count)).round().astype(int).tolist())
+
+
 def evaluate_split(samples: list[EvalSample], models: dict[str, SDFObjectModel],
                    conditions: list[str], noise: PoseNoise, seed: int,
                    keep_meshes: int = 0, workers: int = 1) -> tuple[list[dict], list[dict]]:
-    """Per-sample records {'sample', 'condition', 'method', metrics..., 'ms'} and, for the first
-    keep_meshes samples, their meshes for the contact sheet. workers > 1 scores the samples in
+    """Per-sample records {'sample', 'condition', 'method', metrics..., 'ms'} and, for
+    keep_meshes samples spread over the list (sheet_samples), their meshes for the contact
+    sheet. workers > 1 scores the samples in
     that many processes (one torch thread each); the records are the same, in the same order
     ('ms' aside: the timings then come from single-threaded processes)."""
     results: dict[int, tuple[list[dict], list[dict]]] = {}
+    sheet = sheet_samples(len(samples), keep_meshes)
     bar = ProgressBar(len(samples))
     if workers <= 1:
         for i, sample in enumerate(samples):
             results[i] = score_sample(i, sample, models, conditions, noise, seed,
-                                      i < keep_meshes)
+                                      i in sheet)
             bar.update(len(results), sample.object_id)
     else:
         import multiprocessing
@@ -178,7 +188,7 @@ def evaluate_split(samples: list[EvalSample], models: dict[str, SDFObjectModel],
         with ProcessPoolExecutor(workers, multiprocessing.get_context('spawn'),
                                  initializer=_init_worker, initargs=(models,)) as pool:
             futures = [pool.submit(_score_in_worker, i, sample, conditions, noise, seed,
-                                   i < keep_meshes) for i, sample in enumerate(samples)]
+                                   i in sheet) for i, sample in enumerate(samples)]
             for future in as_completed(futures):
                 i, result = future.result()
                 results[i] = result
@@ -252,6 +262,9 @@ def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], s
             'results': summarize(records, seed)}
         per_sample[split] = records
         write_contact_sheet(samples, meshes, out_dir / f'contact_sheet_{split}.png')
+        if 'true' in conditions:  # the shapes themselves, without the pose error
+            write_contact_sheet(samples, meshes, out_dir / f'contact_sheet_{split}_true_pose.png',
+                                'true')
     (out_dir / 'report.json').write_text(json.dumps(report, indent=1))
     (out_dir / 'per_sample.json').write_text(json.dumps(per_sample))
     write_markdown(report, out_dir / 'report.md')
