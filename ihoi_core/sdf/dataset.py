@@ -57,7 +57,7 @@ def split_shards(data_dir: Path, split: str | None) -> list[Path]:
                                 f'select split {split!r}')
     splits = json.loads(manifest.read_text()).get('splits', {})
     if split not in splits:
-        raise KeyError(f'split {split!r} not in {manifest} (has {sorted(splits)})')
+        raise ValueError(f'split {split!r} not in {manifest} (has {sorted(splits)})')
     return [data_dir / name for name in splits[split]['shards']]
 
 
