@@ -77,7 +77,10 @@ def main(argv=None) -> int:
     parser.add_argument('--max-samples', type=int, default=260, help='the first N renders')
     parser.add_argument('--json', type=Path, help='also write the summary here')
     args = parser.parse_args(argv)
-    samples = load_eval_samples(args.data, args.split)[:args.max_samples]
+    try:
+        samples = load_eval_samples(args.data, args.split)[:args.max_samples]
+    except (FileNotFoundError, ValueError) as error:
+        raise SystemExit(f'fit_depth: error: {error}') from None
     detector = MediaPipeHands(DetectorConfig())
     rows = [r for r in (sample_errors(s, detector.detect(np.ascontiguousarray(s.image)))
                         for s in samples) if r is not None]
