@@ -106,7 +106,8 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
                         'contact': float(_contact(hand.c_mesh_vertices, fn)) if fn else 0.0}
         rows.append(row)
         if len(picture) < PICTURE_SAMPLES and i >= picture_from[len(picture)]:
-            picture.append(_before_after_row(sample, intr, hand0, mesh0, hand1, mesh1))
+            picture.append(_before_after_row(sample, intr, hand0, mesh0, hand1, mesh1,
+                                             true_hand))
         bar.update(i + 1, sample.object_id)
     bar.close()
     report = summarize_refinement(rows, seed)
@@ -122,9 +123,10 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
     return report
 
 
-def _before_after_row(sample, intr: CameraIntrinsics, hand0, mesh0, hand1, mesh1,
+def _before_after_row(sample, intr: CameraIntrinsics, hand0, mesh0, hand1, mesh1, true_hand,
                       size: int = 224) -> np.ndarray:
-    """The image with hand and object, and a side view, before and after; then the truth."""
+    """The image with hand and object, and a side view, before and after; then the true hand
+    and surface from the same side."""
     from ihoi_core.overlay import HAND_COLOR, OBJECT_COLOR, render_mesh
     from ihoi_core.sdf.report import draw_points, label, novel_view
     centre = sample.c_surface.mean(0)
@@ -141,8 +143,10 @@ def _before_after_row(sample, intr: CameraIntrinsics, hand0, mesh0, hand1, mesh1
                         OBJECT_COLOR, 0.6)
         tiles += [label(view, f'{tag}: image view'), label(side, f'{tag}: side view')]
     truth = np.full_like(sample.image, 255)
+    render_mesh(truth, intr, novel_view(true_hand.c_mesh_vertices, centre, np.pi / 2),
+                true_hand.mesh_faces, HAND_COLOR, 0.9)
     draw_points(truth, intr, novel_view(sample.c_surface, centre, np.pi / 2), (20, 60, 200))
-    tiles.append(label(truth, 'true surface, side view'))
+    tiles.append(label(truth, 'true hand and surface, side view'))
     return np.hstack([cv2.resize(t, (size, size)) for t in tiles])
 
 
