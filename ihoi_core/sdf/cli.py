@@ -115,10 +115,20 @@ def _train(args) -> int:
     return 0
 
 
+def _chosen_conditions(requested: list[str] | None) -> list[str]:
+    """The --conditions of ihoi eval and eval-ceiling, checked; default: all of them."""
+    from ihoi_core.sdf.evaluate import CONDITIONS
+    conditions = requested or list(CONDITIONS)
+    unknown = set(conditions) - set(CONDITIONS)
+    if unknown:
+        raise SystemExit(f'unknown conditions {sorted(unknown)}; choose from {CONDITIONS}')
+    return conditions
+
+
 def _eval(args) -> int:
     import torch
 
-    from ihoi_core.sdf.evaluate import CONDITIONS, evaluate
+    from ihoi_core.sdf.evaluate import evaluate
     from ihoi_core.object_loading import SHIPPED_WEIGHTS
     from ihoi_core.sdf.object_model import SDFObjectModel
     torch.set_num_threads(args.threads)
@@ -130,10 +140,7 @@ def _eval(args) -> int:
         models['none'] = SDFObjectModel(args.ablation_none, inference)
     if args.ablation_raw_pose:
         models['raw_pose'] = SDFObjectModel(args.ablation_raw_pose, inference)
-    conditions = args.conditions or list(CONDITIONS)
-    unknown = set(conditions) - set(CONDITIONS)
-    if unknown:
-        raise SystemExit(f'unknown conditions {sorted(unknown)}; choose from {CONDITIONS}')
+    conditions = _chosen_conditions(args.conditions)
     evaluate(args.data, args.out, models, args.split or ['test'], conditions, args.max_samples,
              args.seed, workers=args.workers)
     print(f'report: {args.out / "report.md"}')
@@ -164,11 +171,8 @@ def _eval_refine(args) -> int:
 
 
 def _eval_ceiling(args) -> int:
-    from ihoi_core.sdf.ceiling import CONDITIONS, evaluate_ceiling
-    conditions = args.conditions or list(CONDITIONS)
-    unknown = set(conditions) - set(CONDITIONS)
-    if unknown:
-        raise SystemExit(f'unknown conditions {sorted(unknown)}; choose from {CONDITIONS}')
+    from ihoi_core.sdf.ceiling import evaluate_ceiling
+    conditions = _chosen_conditions(args.conditions)
     evaluate_ceiling(args.data, args.out, args.split, conditions, args.max_samples, args.seed)
     print((args.out / 'ceiling.md').read_text())
     return 0

@@ -33,7 +33,8 @@ from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.refine import RefineConfig, refine_hand
 from ihoi_core.sdf.dataset import Pose
 from ihoi_core.sdf.eval_data import hand_result, load_eval_samples, random_subset
-from ihoi_core.sdf.evaluate import _noise_model, bootstrap_mean, condition_pose, score_mesh
+from ihoi_core.sdf.evaluate import (_noise_model, bootstrap_mean, condition_pose, score_mesh,
+                                    sheet_samples)
 from ihoi_core.sdf.object_model import SDFObjectModel
 from ihoi_core.sdf.progress import ProgressBar
 from ihoi_core.sdf.simulation import (FREE_FALL_MM, FRICTION, MASS_KG, STEPS,
@@ -63,9 +64,8 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
     condition = {0.5: 'noise0.5', 1.0: 'noise1', 1.5: 'noise1.5', 'mediapipe': 'mediapipe'}[level]
     mesh = hand_mesh()
     rows, picture = [], []
-    # Spread over the split (its samples come in object order, a few grasps of each object):
-    # the first scored sample at or after each of these indices.
-    picture_from = np.linspace(0, len(samples) - 1, PICTURE_SAMPLES).round().astype(int)
+    # Spread over the split: the first scored sample at or after each of these indices.
+    picture_from = sorted(sheet_samples(len(samples), PICTURE_SAMPLES))
     bar = ProgressBar(len(samples))
     for i, sample in enumerate(samples):
         K = sample.K
@@ -105,7 +105,7 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
             row[tag] = {'epe_mm': float(epe), **scores, 'sim_mm': sim,
                         'contact': float(_contact(hand.c_mesh_vertices, fn)) if fn else 0.0}
         rows.append(row)
-        if len(picture) < PICTURE_SAMPLES and i >= picture_from[len(picture)]:
+        if len(picture) < len(picture_from) and i >= picture_from[len(picture)]:
             picture.append(_before_after_row(sample, intr, hand0, mesh0, hand1, mesh1,
                                              true_hand))
         bar.update(i + 1, sample.object_id)
