@@ -101,7 +101,7 @@ def cmd_reconstruct(args) -> int:
         (out / 'result.json').write_text(json.dumps(summary, indent=1))
         found = '; '.join(f'{item.hand.handedness} hand, reprojection '
                           f'{item.hand.reprojection_error_px:.1f} px, object: {item.status}'
-                          for item in result.hand_objects()) or 'no hand'
+                          for item in result.objects) or 'no hand'
         print(f'{name}: {found}; {result.timings_ms["total"]:.0f} ms -> {out}')
         for problem in result.problems:
             print(f'{name}: {problem}', file=sys.stderr)
@@ -135,9 +135,11 @@ def make_parser() -> argparse.ArgumentParser:
     _add_pipeline_args(p)
     p.set_defaults(func=cmd_bench)
     from ihoi_core.data import cli as data_cli  # data generate / preview / bench
-    from ihoi_core.sdf import cli as sdf_cli  # train / eval / eval-refine(-truth) / eval-ceiling
+    from ihoi_core.evaluation import cli as evaluation_cli  # eval, eval-refine(-truth), -ceiling
+    from ihoi_core.training import cli as training_cli  # train
     data_cli.register(sub)
-    sdf_cli.register(sub)
+    training_cli.register(sub)
+    evaluation_cli.register(sub)
     return parser
 
 

@@ -19,7 +19,7 @@ def write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
 def write_result_meshes(folder: Path, result: PipelineResult, mesh_format: str = 'ply') -> None:
     """hand.<fmt> and object.<fmt> of the chosen hand, then hand_1, object_1, ... of the others
     (hand policy 'all', largest first); an object without a mesh has no file."""
-    for rank, item in enumerate(result.hand_objects()):
+    for rank, item in enumerate(result.objects):
         suffix = f'_{rank}' if rank else ''
         write_mesh(folder / f'hand{suffix}.{mesh_format}', item.hand.c_mesh_vertices,
                    item.hand.mesh_faces)

@@ -43,7 +43,7 @@ class HandFitConfig:
     # uses it instead of the size estimated from MediaPipe's metric keypoints (off by 16% RMS on
     # our renders). The fitted depth is no better for it on the renders (18% of the distance,
     # median, either way): that error comes from MediaPipe's 2D keypoints (`python -m
-    # ihoi_core.sdf.fit_depth`). The object network gets the right hand size, though: `ihoi
+    # ihoi_core.evaluation.fit_depth`). The object network gets the right hand size, though: `ihoi
     # eval`'s mediapipe_known_size condition, F@5 +0.019 [+0.007, +0.032] on 347 test renders.
     # None: estimate the size.
     hand_length_m: float | None = None

@@ -3,9 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ihoi_core.sdf import SHIPPED_WEIGHTS
 from ihoi_core.types import ObjectModel
-
-SHIPPED_WEIGHTS = Path(__file__).parent / 'weights' / 'ihoi_sdf.pt'
 
 
 def resolve_checkpoint(checkpoint: str) -> Path | None:

@@ -39,7 +39,7 @@ def draw_overlay(image_rgb: np.ndarray, result: PipelineResult) -> np.ndarray:
     """A copy of the image (H, W, 3) uint8 RGB with every fitted hand and object drawn on it."""
     canvas = np.ascontiguousarray(image_rgb.copy())
     intr = result.intrinsics
-    meshes = [result.object_mesh] + [obj.mesh for obj in result.other_objects]
+    meshes = [obj.mesh for obj in result.objects]
     for mesh in meshes:
         if mesh is not None:
             render_mesh(canvas, intr, mesh.c_vertices, mesh.faces, OBJECT_COLOR, 0.7)

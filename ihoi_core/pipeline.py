@@ -94,21 +94,12 @@ class Pipeline:
         start = time.perf_counter()
         hands = [self._fit(det, intrinsics) for det in detections]
         timings['fit'] = _ms_since(start)
-        result = PipelineResult(intrinsics, hands, choose_hand(hands, self.config.hand),
-                                timings_ms=timings)
-        if result.hand is None:
-            result.object_status = 'no hand'
-        else:
-            others = other_hands(hands, result.hand) if self.config.hand == 'all' else []
-            if self.object_model is None:  # hands only: each hand still gets its entry
-                objects = [HandObject(hand, None, result.object_status)
-                           for hand in [result.hand, *others]]
-            else:
-                objects = [self._object_or_failure(image_rgb, intrinsics, hand, result, timings)
-                           for hand in [result.hand, *others]]
-            result.hand, result.object_mesh, result.object_status = \
-                objects[0].hand, objects[0].mesh, objects[0].status
-            result.other_objects = objects[1:]
+        result = PipelineResult(intrinsics, hands, timings_ms=timings)
+        chosen = choose_hand(hands, self.config.hand)
+        if chosen is not None:
+            others = other_hands(hands, chosen) if self.config.hand == 'all' else []
+            result.objects = [self._object_or_failure(image_rgb, intrinsics, hand, result, timings)
+                              for hand in [chosen, *others]]
         timings['total'] = sum(timings.values())
         return result
 
@@ -126,6 +117,8 @@ class Pipeline:
                            timings: dict[str, float]) -> HandObject:
         """_object_for, but a failure costs this hand's object only (noted in result.problems),
         not the frame's other results."""
+        if self.object_model is None:  # hands only: each hand still gets its entry
+            return HandObject(hand, None, 'no object model')
         try:
             return self._object_for(image_rgb, intrinsics, hand, result, timings)
         except Exception as error:  # noqa: BLE001 (the hands and other objects stay good)

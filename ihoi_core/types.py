@@ -6,7 +6,7 @@ Frames: `c_` camera optical frame (x right, y down, z forward, metres), `w_` a h
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -100,25 +100,35 @@ class HandObject:
 class PipelineResult:
     """Everything one image produced.
 
-    `hand`, `object_mesh` and `object_status` are the chosen hand's (the `hand` policy; with
-    'all', the largest hand). With the policy 'all', `other_objects` holds every other detected
-    hand with its object (or the reason it has none), largest hand first.
+    `objects` holds one entry per hand that gets an object (the `hand` policy), the chosen hand
+    first, then the others largest first; it is empty when no hand was chosen.
     """
 
     intrinsics: CameraIntrinsics
     hands: list[HandResult] = field(default_factory=list)  # every detected and fitted hand
-    hand: HandResult | None = None  # the hand chosen by the `hand` policy, or None
-    object_mesh: ObjectMesh | None = None
-    object_status: str = 'no object model'  # why object_mesh is None, or 'ok'
+    objects: list[HandObject] = field(default_factory=list)  # chosen hand first
     timings_ms: dict[str, float] = field(default_factory=dict)  # per stage, wall clock
-    other_objects: list[HandObject] = field(default_factory=list)  # policy 'all': other hands
     problems: list[str] = field(default_factory=list)  # what failed for one hand (to log)
 
-    def hand_objects(self) -> list[HandObject]:
-        """The chosen hand's object, then the other hands' (empty when no hand was chosen)."""
-        if self.hand is None:
-            return []
-        return [HandObject(self.hand, self.object_mesh, self.object_status), *self.other_objects]
+    @property
+    def hand(self) -> HandResult | None:
+        """The hand chosen by the `hand` policy, or None."""
+        return self.objects[0].hand if self.objects else None
+
+    @property
+    def object_mesh(self) -> ObjectMesh | None:
+        """The chosen hand's object, or None."""
+        return self.objects[0].mesh if self.objects else None
+
+    @property
+    def object_status(self) -> str:
+        """'ok', or why the chosen hand has no object ('no hand' when none was chosen)."""
+        return self.objects[0].status if self.objects else 'no hand'
+
+    @property
+    def other_objects(self) -> list[HandObject]:
+        """The hands after the chosen one, with their objects."""
+        return self.objects[1:]
 
 
 class ObjectModel(Protocol):
@@ -127,4 +137,14 @@ class ObjectModel(Protocol):
     def reconstruct(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
                     hand: HandResult) -> tuple[ObjectMesh | None, str]:
         """Returns the mesh in the camera frame (or None) and a status ('ok' or why not)."""
+        ...
+
+    def reconstruct_with_field(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
+                               hand: HandResult, previous: Any = None
+                               ) -> tuple[ObjectMesh | None, str, Any]:
+        """reconstruct, plus the object's field for refinement: a differentiable callable from
+        (N, 3) camera-frame torch points to (N,) signed distances, metres (None without a mesh).
+
+        `previous`: the field of an earlier call on this image; its encoding is reused.
+        """
         ...

@@ -83,10 +83,7 @@ class _CountedHands:
                                            keypoints, 1.0, c_vertices, faces))
         objects = [HandObject(hand, ObjectMesh(hand.c_mesh_vertices + 0.01, faces), 'ok')
                    for hand in result.hands]
-        if objects:
-            result.hand, result.object_mesh, result.object_status = \
-                objects[0].hand, objects[0].mesh, 'ok'
-            result.other_objects = objects[1:]
+        result.objects = objects
         return result
 
 

@@ -3,8 +3,8 @@ import numpy as np
 
 from ihoi_core.hand_model import forward_kinematics_np
 from ihoi_core.mediapipe_hands import HandDetection
-from ihoi_core.sdf.eval_data import load_eval_samples
-from ihoi_core.sdf.fit_depth import sample_errors, summarize
+from ihoi_core.evaluation.eval_data import load_eval_samples
+from ihoi_core.evaluation.fit_depth import sample_errors, summarize
 from sdf_fakes import write_fake_dataset
 
 

@@ -75,8 +75,8 @@ def test_left_hand_is_the_mirror_of_the_right():
 def test_a_known_hand_length_fixes_the_size_and_the_depth_follows():
     from ihoi_core.hand_fit import HandFitConfig
     from ihoi_core.hand_model import HAND_LENGTH_M
-    from ihoi_core.sdf.dataset import Pose
-    from ihoi_core.sdf.evaluate import with_known_size
+    from ihoi_core.sdf.hand_view import Pose
+    from ihoi_core.evaluation.evaluate import with_known_size
     for _, art, scale, c_kp in _random_hands(2, 20):
         uv = _project(c_kp)
         wrong = (c_kp - c_kp.mean(0)) * 1.2  # MediaPipe's metric keypoints, 20% too large

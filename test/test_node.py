@@ -24,7 +24,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from visualization_msgs.msg import Marker
 
 from ihoi_core.hand_model import ARTICULATION_NAMES
-from ihoi_core.types import CameraIntrinsics, HandResult, PipelineResult
+from ihoi_core.types import CameraIntrinsics, HandObject, HandResult, PipelineResult
 from ihoi_ros.node import IhoiNode, NodeSettings, StartupError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -64,7 +64,7 @@ class FakePipeline:
             raise RuntimeError('fake failure')
         result = PipelineResult(intrinsics, timings_ms={'detect': 1.0, 'fit': 2.0})
         if tuple(image_rgb[0, 0]) == (4, 5, 6):  # a result that breaks message building
-            result.hand = object()
+            result.objects = [HandObject(object(), None, 'ok')]
             return result
         if image_rgb.any():
             articulation = np.zeros((15, 3))
@@ -78,7 +78,7 @@ class FakePipeline:
             hand = HandResult('right', 0.9, articulation, 1.0, c_T_w,
                               np.linspace([10, 10], [40, 40], 21), keypoints, 1.5, c_vertices,
                               faces)
-            result.hands, result.hand = [hand], hand
+            result.hands, result.objects = [hand], [HandObject(hand, None, 'no object model')]
         return result
 
 
@@ -164,12 +164,10 @@ class TwoHandsPipeline(FakePipeline):
         result = super().__call__(image_rgb, intrinsics)
         if tuple(image_rgb[0, 0]) == (7, 7, 7):
             from dataclasses import replace as copy_with
-
-            from ihoi_core.types import HandObject
             other = copy_with(result.hand, handedness='left',
                               c_mesh_vertices=result.hand.c_mesh_vertices + 0.1)
             result.hands.append(other)
-            result.other_objects = [HandObject(other, None, 'object stage failed')]
+            result.objects.append(HandObject(other, None, 'object stage failed'))
             result.problems.append('left hand: object stage failed: RuntimeError: fake')
         return result
 

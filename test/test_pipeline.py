@@ -70,7 +70,7 @@ def test_every_hand_gets_its_own_object_with_policy_all():
             _detection('right', 0.0, 1.0)]
     result = Pipeline(PipelineConfig(hand='all'), _Sphere(), _KnownHands(dets))(
         np.zeros((480, 640, 3), np.uint8))
-    items = result.hand_objects()
+    items = result.objects
     assert [item.hand.box_size_px for item in items] == sorted(
         (h.box_size_px for h in result.hands), reverse=True)  # largest first
     assert items[0].hand is result.hand and len({id(item.hand) for item in items}) == 3
@@ -79,7 +79,7 @@ def test_every_hand_gets_its_own_object_with_policy_all():
         np.testing.assert_allclose(item.mesh.c_vertices, item.hand.c_keypoints[:3], atol=1e-6)
     hands_only = Pipeline(PipelineConfig(hand='all'), None, _KnownHands(dets))(
         np.zeros((480, 640, 3), np.uint8))
-    assert [(item.mesh, item.status) for item in hands_only.hand_objects()] == \
+    assert [(item.mesh, item.status) for item in hands_only.objects] == \
         [(None, 'no object model')] * 3
 
 

@@ -6,9 +6,9 @@ import torch
 import trimesh
 
 from ihoi_core.refine import RefineConfig
-from ihoi_core.sdf.eval_data import load_eval_samples
-from ihoi_core.sdf.evaluate import _noise_model
-from ihoi_core.sdf.refine_truth import (HANDS, evaluate_refinement_truth, hull_sdf,
+from ihoi_core.evaluation.eval_data import load_eval_samples
+from ihoi_core.evaluation.evaluate import _noise_model
+from ihoi_core.evaluation.refine_truth import (HANDS, evaluate_refinement_truth, hull_sdf,
                                         truth_record)
 from sdf_fakes import write_fake_dataset
 

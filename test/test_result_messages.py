@@ -25,8 +25,9 @@ def _hand(rng: np.random.Generator) -> HandResult:
 
 
 def _result(hand=None, object_mesh=None) -> PipelineResult:
-    return PipelineResult(CameraIntrinsics.default_for(64, 48), [hand] if hand else [], hand,
-                          object_mesh, 'ok' if object_mesh else 'no object model')
+    objects = [HandObject(hand, object_mesh, 'ok' if object_mesh else 'no object model')]
+    return PipelineResult(CameraIntrinsics.default_for(64, 48), [hand] if hand else [],
+                          objects if hand else [])
 
 
 def _marker(data: bytes) -> Marker:
@@ -157,7 +158,7 @@ def test_other_hands_get_marker_ids_and_a_later_frame_deletes_them():
                          rng.integers(0, 12, (20, 3)).astype(np.int32)) for _ in range(2)]
     result = _result(hand, meshes[0])
     result.hands.append(other)
-    result.other_objects = [HandObject(other, meshes[1], 'ok')]
+    result.objects.append(HandObject(other, meshes[1], 'ok'))
     messages = result_messages(HEADER, result)
     assert messages.problems == [] and messages.marker_ids == 2 and messages.object_meshes == 2
     assert [_marker(m).id for m in (messages.hand_marker, messages.object_marker)] == [0, 0]
@@ -182,7 +183,7 @@ def test_a_bad_other_hand_is_refused_with_its_id():
     hand, other = _hand(rng), _hand(rng)
     other.c_T_w[0, 3] = np.nan
     result = _result(hand)
-    result.other_objects = [HandObject(other, None, 'empty level set')]
+    result.objects.append(HandObject(other, None, 'empty level set'))
     messages = result_messages(HEADER, result)
     assert messages.problems == ['hand (id 1) not published: non-finite c_T_w']
     assert messages.object_meshes == 0

@@ -3,10 +3,10 @@ import json
 
 import numpy as np
 
-from ihoi_core.sdf.ceiling import ceiling_records, evaluate_ceiling, moved_surface
-from ihoi_core.sdf.dataset import Pose
-from ihoi_core.sdf.eval_data import load_eval_samples
-from ihoi_core.sdf.evaluate import _noise_model, condition_pose
+from ihoi_core.evaluation.ceiling import ceiling_records, evaluate_ceiling, moved_surface
+from ihoi_core.sdf.hand_view import Pose
+from ihoi_core.evaluation.eval_data import load_eval_samples
+from ihoi_core.evaluation.evaluate import _noise_model, condition_pose
 from sdf_fakes import write_fake_dataset
 
 

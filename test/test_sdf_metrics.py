@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from ihoi_core.sdf.baseline import primitive_mesh
-from ihoi_core.sdf.dataset import Pose
-from ihoi_core.sdf.metrics import (chamfer_mm, fscore, intersection_volume_cm3,
+from ihoi_core.evaluation.baseline import primitive_mesh
+from ihoi_core.sdf.hand_view import Pose
+from ihoi_core.evaluation.metrics import (chamfer_mm, fscore, intersection_volume_cm3,
                                    nearest_distances, point_metrics, sample_surface, solid_voxels)
 
 
@@ -84,8 +84,8 @@ def test_primitive_baseline_is_a_closed_mesh_in_front_of_the_palm():
 
 def test_wrist_frame_scores_cancel_the_wrist_pose_error_and_keep_the_rest():
     from ihoi_core.geometry import axis_angle_to_matrix_np
-    from ihoi_core.sdf.eval_data import EvalSample
-    from ihoi_core.sdf.evaluate import score_mesh
+    from ihoi_core.evaluation.eval_data import EvalSample
+    from ihoi_core.evaluation.evaluate import score_mesh
     rng = np.random.default_rng(3)
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.03)
     w_verts = np.asarray(sphere.vertices) + [0.0, 0.0, 0.05]  # the object, wrist frame

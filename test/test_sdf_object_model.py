@@ -8,7 +8,8 @@ from ihoi_core.geometry import make_transform, rot_x, rot_z
 from ihoi_core.sdf.checkpoint import FORMAT, WeightsError, load_model, save_atomic
 from ihoi_core.sdf.config import DecoderConfig, EncoderConfig, ModelConfig
 from ihoi_core.sdf.network import HandObjectSDF
-from ihoi_core.sdf.object_model import SDFObjectModel, right_hand_view
+from ihoi_core.sdf.hand_view import right_hand_view
+from ihoi_core.sdf.object_model import SDFObjectModel
 from ihoi_core.types import CameraIntrinsics, HandResult
 
 SMALL = ModelConfig(EncoderConfig(crop_size=64, stem_channels=8, stage_channels=(8, 16, 16, 16),

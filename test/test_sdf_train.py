@@ -10,8 +10,8 @@ import torch
 from ihoi_core.sdf.checkpoint import read_checkpoint
 from ihoi_core.sdf.config import (AugmentConfig, DecoderConfig, EncoderConfig, ModelConfig,
                                   TrainConfig)
-from ihoi_core.sdf.dataset import load_compact, make_batch, to_hand_frame
-from ihoi_core.sdf.train import train
+from ihoi_core.training.dataset import load_compact, make_batch, to_hand_frame
+from ihoi_core.training.train import train
 from sdf_fakes import write_fake_dataset
 
 SMALL = ModelConfig(EncoderConfig(crop_size=64, stem_channels=8, stage_channels=(8, 16, 16, 16),
@@ -85,7 +85,7 @@ def test_batches_move_labels_into_the_conditioning_hand_frame(fake_data):
 
 
 def test_evaluation_writes_the_report(fake_data, tmp_path):
-    from ihoi_core.sdf.evaluate import evaluate
+    from ihoi_core.evaluation.evaluate import evaluate
     from ihoi_core.sdf.network import HandObjectSDF
     from ihoi_core.sdf.object_model import SDFObjectModel
     torch.manual_seed(0)
@@ -102,15 +102,15 @@ def test_evaluation_writes_the_report(fake_data, tmp_path):
 
 
 def test_contact_sheet_samples_are_spread_over_the_split():
-    from ihoi_core.sdf.evaluate import sheet_samples
+    from ihoi_core.evaluation.evaluate import sheet_samples
     assert sheet_samples(520, 6) == {0, 104, 208, 311, 415, 519}
     assert sheet_samples(3, 6) == {0, 1, 2} and sheet_samples(0, 6) == set()
     assert sheet_samples(10, 0) == set()
 
 
 def test_evaluation_in_worker_processes_gives_the_same_records(fake_data):
-    from ihoi_core.sdf.eval_data import load_eval_samples
-    from ihoi_core.sdf.evaluate import _noise_model, evaluate_split
+    from ihoi_core.evaluation.eval_data import load_eval_samples
+    from ihoi_core.evaluation.evaluate import _noise_model, evaluate_split
     from ihoi_core.sdf.network import HandObjectSDF
     from ihoi_core.sdf.object_model import SDFObjectModel
     torch.manual_seed(0)
@@ -128,7 +128,7 @@ def test_refinement_evaluation_writes_the_table_and_the_picture(fake_data, tmp_p
     from ihoi_core.refine import RefineConfig
     from ihoi_core.sdf.network import HandObjectSDF
     from ihoi_core.sdf.object_model import SDFObjectModel
-    from ihoi_core.sdf.refine_eval import evaluate_refinement
+    from ihoi_core.evaluation.refine_eval import evaluate_refinement
 
     class Ball(SDFObjectModel):  # a ball under the palm instead of the network's field
         def sdf_function(self, encoded):

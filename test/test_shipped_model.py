@@ -6,7 +6,8 @@ import pytest
 
 from ihoi_core.bench import SAMPLE_IMAGE
 from ihoi_core.image_io import read_image_rgb
-from ihoi_core.object_loading import SHIPPED_WEIGHTS, load_object_model
+from ihoi_core.object_loading import load_object_model
+from ihoi_core.sdf import SHIPPED_WEIGHTS
 from ihoi_core.pipeline import Pipeline, PipelineConfig
 from ihoi_core.types import CameraIntrinsics
 

@@ -2,7 +2,7 @@
 import numpy as np
 import trimesh
 
-from ihoi_core.sdf.simulation import FREE_FALL_MM, simulation_displacement_mm
+from ihoi_core.evaluation.simulation import FREE_FALL_MM, simulation_displacement_mm
 
 
 def _box(extents, centre):
@@ -26,7 +26,7 @@ def test_an_unsupported_object_falls_freely():
 
 
 def test_the_end_pose_moves_the_object_by_the_displacement():
-    from ihoi_core.sdf.simulation import simulate_object
+    from ihoi_core.evaluation.simulation import simulate_object
     cube_v, cube_f = _box((0.04, 0.04, 0.04), (0.0, 0.0, 0.5))
     slab_v, slab_f = _box((0.2, 0.01, 0.2), (0.0, -0.2, 0.5))  # no support: it falls along +y
     moved_mm, c_T_c = simulate_object(slab_v, slab_f, cube_v, cube_f)

@@ -1,7 +1,10 @@
-"""The articulation-conditioned implicit SDF model of the held object (issue 4).
+"""The object network at inference: the articulation-conditioned implicit SDF of the held object.
 
-config: typed configs; crop: the hand crop and its camera; encoder: image feature pyramid;
-articulation: per-point hand encodings; decoder: the SDF MLP; network: the nn.Module;
-meshing: coarse-to-fine marching cubes; dataset/train: training; object_model: the ObjectModel;
-metrics/evaluate: evaluation; cli: `ihoi train` and `ihoi eval`.
+config: typed configs; crop and hand_view: the hand's crop, pose and right-hand view; encoder:
+image feature pyramid; articulation: per-point hand encodings; decoder: the SDF MLP; network: the
+nn.Module; checkpoint: loading weights; meshing: coarse-to-fine marching cubes; object_model: the
+pipeline's ObjectModel. Training is in ihoi_core.training, evaluation in ihoi_core.evaluation.
 """
+from pathlib import Path
+
+SHIPPED_WEIGHTS = Path(__file__).parents[1] / 'weights' / 'ihoi_sdf.pt'

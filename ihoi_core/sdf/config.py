@@ -107,7 +107,7 @@ class InferenceConfig:
     # true SDF (a surface point is within half a diagonal of some corner), but the trained field
     # is small over wide regions, so 0.5 queries many points and then hits the max_points cap
     # before the finest level. The shipped weights on 48 test images (true pose, 2 cores),
-    # `python -m ihoi_core.sdf.bench latency --data D --samples 48 --band-factor B
+    # `python -m ihoi_core.evaluation.bench latency --data D --samples 48 --band-factor B
     # --max-points P`:
     #   B 0.5, P 40000: 27.8k points, 163 ms median, F5 0.298
     #   B 0.1, P 40000: 19.6k points, 132 ms median, F5 0.295

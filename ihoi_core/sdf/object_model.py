@@ -3,10 +3,7 @@
 Per image: crop around the fitted hand, encode once, evaluate the SDF coarse-to-fine over the
 hand's normalized box, marching cubes, then map the mesh to the camera frame with the hand's c_T_w.
 
-Left hands: the network knows right hands only. A left hand is seen in a mirrored camera
-(c' = M c, M = diag(-1, 1, 1); the image flipped left-right, cx' = W - cx), where it is a right
-hand with c'_T_w = [M R Z | M t] (Z = diag(1, 1, -1), as hand_fit.py); the predicted mesh is
-mapped back with Z and the real c_T_w, and its faces are reversed.
+Left hands are reconstructed in their mirrored right-hand view (hand_view.py).
 """
 from __future__ import annotations
 
@@ -17,11 +14,12 @@ import numpy as np
 import torch
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
-from ihoi_core.object_loading import SHIPPED_WEIGHTS
+from ihoi_core.sdf import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.crop import project
-from ihoi_core.sdf.dataset import Pose, hand_crop, model_keypoints_c
+from ihoi_core.sdf.hand_view import (MIRROR_WRIST, Pose, hand_crop, model_keypoints_c,
+                                     right_hand_pose, right_hand_view)
 from ihoi_core.sdf.meshing import keep_components_near, mesh_from_grid, sparse_grid, update_grid
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF, ImageFeatures
 from ihoi_core.types import CameraIntrinsics, HandResult, ObjectMesh
@@ -34,9 +32,6 @@ MIN_HAND_DEPTH_M = 0.05
 class HandTooCloseError(ValueError):
     """The hand is too near the camera (or behind it) to crop: see MIN_HAND_DEPTH_M."""
 
-_MIRROR_CAMERA = np.diag([-1.0, 1.0, 1.0])
-_MIRROR_WRIST = np.diag([1.0, 1.0, -1.0])
-
 
 @dataclass
 class EncodedHand:
@@ -45,31 +40,6 @@ class EncodedHand:
     features: ImageFeatures
     condition: HandCondition  # right-hand view: c_T_w is the mirrored one for a left hand
     mirrored: bool  # True for a left hand
-
-
-def right_hand_pose(hand: HandResult) -> tuple[Pose, bool]:
-    """The hand's pose in the view where it is a right hand (see module doc), and whether that
-    view is mirrored (a left hand)."""
-    pose = Pose(np.asarray(hand.articulation, np.float32), float(hand.scale),
-                np.asarray(hand.c_T_w, np.float64))
-    if hand.handedness != 'left':
-        return pose, False
-    c_T_w = np.eye(4)
-    c_T_w[:3, :3] = _MIRROR_CAMERA @ pose.c_T_w[:3, :3] @ _MIRROR_WRIST
-    c_T_w[:3, 3] = _MIRROR_CAMERA @ pose.c_T_w[:3, 3]
-    return Pose(pose.articulation, pose.scale, c_T_w), True
-
-
-def right_hand_view(image_rgb: np.ndarray, K: np.ndarray, hand: HandResult
-                    ) -> tuple[np.ndarray, np.ndarray, Pose, bool]:
-    """The image, intrinsics and pose in which the hand is a right hand (see module doc)."""
-    pose, mirrored = right_hand_pose(hand)
-    if not mirrored:
-        return image_rgb, np.asarray(K, np.float64), pose, False
-    flipped = np.ascontiguousarray(image_rgb[:, ::-1])
-    K_flip = np.array(K, np.float64, copy=True)
-    K_flip[0, 2] = image_rgb.shape[1] - K_flip[0, 2]
-    return flipped, K_flip, pose, True
 
 
 def hand_condition(pose: Pose) -> HandCondition:
@@ -170,7 +140,7 @@ class SDFObjectModel:
         n_verts, faces = mesh
         w_verts = n_verts.astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W
         if encoded.mirrored:
-            w_verts = w_verts @ _MIRROR_WRIST
+            w_verts = w_verts @ MIRROR_WRIST
             faces = faces[:, ::-1]
         c_T_w = np.asarray(hand.c_T_w, np.float64)
         c_verts = w_verts @ c_T_w[:3, :3].T + c_T_w[:3, 3]

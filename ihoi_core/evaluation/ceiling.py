@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ihoi_core.sdf.dataset import Pose
-from ihoi_core.sdf.eval_data import EvalSample, load_eval_samples, random_subset
-from ihoi_core.sdf.evaluate import (CONDITIONS, SURFACE_POINTS, _noise_model, bootstrap_mean,
+from ihoi_core.sdf.hand_view import Pose
+from ihoi_core.evaluation.eval_data import EvalSample, load_eval_samples, random_subset
+from ihoi_core.evaluation.evaluate import (CONDITIONS, SURFACE_POINTS, _noise_model, bootstrap_mean,
                                     condition_pose)
-from ihoi_core.sdf.metrics import point_metrics
-from ihoi_core.sdf.noise import PoseNoise
+from ihoi_core.evaluation.metrics import point_metrics
+from ihoi_core.evaluation.noise import PoseNoise
 
 CEILINGS = {'wrist': 'exact shape, estimated wrist', 'depth': 'exact shape, depth error only'}
 

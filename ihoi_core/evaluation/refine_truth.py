@@ -29,16 +29,16 @@ import trimesh
 
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.refine import RefineConfig, SdfFn, refine_hand
-from ihoi_core.sdf.ceiling import moved_surface
-from ihoi_core.sdf.dataset import Pose
-from ihoi_core.sdf.eval_data import EvalSample, hand_result, load_eval_samples, random_subset
-from ihoi_core.sdf.evaluate import _noise_model, bootstrap_mean, condition_pose, sheet_samples
-from ihoi_core.sdf.metrics import intersection_volume_cm3
-from ihoi_core.sdf.noise import PoseNoise
-from ihoi_core.sdf.progress import ProgressBar
-from ihoi_core.sdf.refine_eval import (LEVEL_CONDITIONS, hand_touches, keypoint_targets,
+from ihoi_core.evaluation.ceiling import moved_surface
+from ihoi_core.sdf.hand_view import Pose
+from ihoi_core.evaluation.eval_data import EvalSample, hand_result, load_eval_samples, random_subset
+from ihoi_core.evaluation.evaluate import _noise_model, bootstrap_mean, condition_pose, sheet_samples
+from ihoi_core.evaluation.metrics import intersection_volume_cm3
+from ihoi_core.evaluation.noise import PoseNoise
+from ihoi_core.training.progress import ProgressBar
+from ihoi_core.evaluation.refine_eval import (LEVEL_CONDITIONS, hand_touches, keypoint_targets,
                                        report_json)
-from ihoi_core.sdf.simulation import FREE_FALL_MM, simulate_object
+from ihoi_core.evaluation.simulation import FREE_FALL_MM, simulate_object
 from ihoi_core.types import CameraIntrinsics
 
 HANDS = {'noisy': 'noisy articulation', 'refined': 'refined against the true object',
@@ -113,7 +113,7 @@ SIDE_VIEW = CameraIntrinsics(500.0, 500.0, 224.0, 224.0, 448, 448)
 
 
 def _side_view(c_points: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    from ihoi_core.sdf.report import novel_view
+    from ihoi_core.evaluation.report import novel_view
     return novel_view(c_points, centre, np.pi / 2) - centre + [0.0, 0.0, SIDE_DISTANCE_M]
 
 
@@ -122,7 +122,7 @@ def _picture_row(sample: EvalSample, hands: dict, ends: dict, record: dict,
     """The image, then each of PICTURE_HANDS from the side with the object at its start (grey)
     and where the simulation left it (blue)."""
     from ihoi_core.overlay import HAND_COLOR, OBJECT_COLOR, render_mesh
-    from ihoi_core.sdf.report import label
+    from ihoi_core.evaluation.report import label
     _, placed = hands['noisy']
     centre = np.asarray(placed.vertices).mean(0)
     tiles = [label(cv2.resize(sample.image, (size, size)), sample.object_id)]

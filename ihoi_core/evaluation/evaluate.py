@@ -26,13 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ihoi_core.sdf.baseline import primitive_mesh
-from ihoi_core.sdf.dataset import Pose
-from ihoi_core.sdf.eval_data import EvalSample, hand_result, load_eval_samples, random_subset
-from ihoi_core.sdf.metrics import intersection_volume_cm3, point_metrics, sample_surface
-from ihoi_core.sdf.noise import PoseNoise, measure_estimator_error, noisy_pose
+from ihoi_core.evaluation.baseline import primitive_mesh
+from ihoi_core.sdf.hand_view import Pose
+from ihoi_core.evaluation.eval_data import EvalSample, hand_result, load_eval_samples, random_subset
+from ihoi_core.evaluation.metrics import intersection_volume_cm3, point_metrics, sample_surface
+from ihoi_core.evaluation.noise import PoseNoise, measure_estimator_error, noisy_pose
 from ihoi_core.sdf.object_model import SDFObjectModel
-from ihoi_core.sdf.progress import ProgressBar
+from ihoi_core.training.progress import ProgressBar
 
 CONDITIONS = ('true', 'noise0.5', 'noise1', 'noise1.5', 'mediapipe', 'mediapipe_known_size')
 NOISE_LEVELS = {'true': 0.0, 'noise0.5': 0.5, 'noise1': 1.0, 'noise1.5': 1.5}
@@ -237,7 +237,7 @@ def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], s
              contact_sheet_samples: int = 6, log=print, workers: int = 1) -> dict:
     """Run every split and condition, write report.json, report.md, robustness.png and the
     contact sheets into out_dir; returns the report."""
-    from ihoi_core.sdf.report import (write_contact_sheet, write_markdown,
+    from ihoi_core.evaluation.report import (write_contact_sheet, write_markdown,
                                       write_robustness_plot)
     out_dir.mkdir(parents=True, exist_ok=True)
     report = {'data': str(data_dir), 'seed': seed, 'methods': list(models) + [BASELINE],

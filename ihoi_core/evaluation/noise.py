@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ihoi_core.geometry import matrix_to_axis_angle_np
-from ihoi_core.sdf.dataset import Pose, perturb_pose
+from ihoi_core.training.dataset import perturb_pose
+from ihoi_core.sdf.hand_view import Pose
 
 
 @dataclass(frozen=True)

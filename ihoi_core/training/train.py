@@ -19,11 +19,11 @@ import torch
 
 from ihoi_core.sdf.checkpoint import FORMAT, WeightsError, read_checkpoint, save_atomic
 from ihoi_core.sdf.config import ModelConfig, TrainConfig
-from ihoi_core.sdf.curves import write_loss_curves
-from ihoi_core.sdf.dataset import CompactSample, load_compact, make_batch
-from ihoi_core.sdf.losses import Batch, sdf_losses
+from ihoi_core.training.curves import write_loss_curves
+from ihoi_core.training.dataset import CompactSample, load_compact, make_batch
+from ihoi_core.training.losses import Batch, sdf_losses
 from ihoi_core.sdf.network import HandObjectSDF
-from ihoi_core.sdf.progress import ProgressBar
+from ihoi_core.training.progress import ProgressBar
 
 WARMUP = 200
 

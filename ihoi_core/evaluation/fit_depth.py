@@ -1,6 +1,6 @@
 """Where the hand fit's depth error comes from, on rendered grasps with known truth.
 
-    python -m ihoi_core.sdf.fit_depth data/grasps_eval --split test --max-samples 260 \
+    python -m ihoi_core.evaluation.fit_depth data/grasps_eval --split test --max-samples 260 \
         [--json out.json]
 
 Runs MediaPipe on each render (the right hand nearest to the true keypoints) and reports the
@@ -23,7 +23,7 @@ import numpy as np
 
 from ihoi_core.hand_fit import HandFitConfig, fit_hand
 from ihoi_core.hand_model import HAND_LENGTH_M, forward_kinematics_np
-from ihoi_core.sdf.eval_data import EvalSample, load_eval_samples
+from ihoi_core.evaluation.eval_data import EvalSample, load_eval_samples
 
 
 def _extent(uv: np.ndarray) -> float:

@@ -20,7 +20,8 @@ from ihoi_core.geometry import axis_angle_to_matrix_np, invert_transform
 from ihoi_core.hand_model import forward_kinematics
 from ihoi_core.sdf.config import AugmentConfig
 from ihoi_core.sdf.crop import box_around, crop_image, crop_intrinsics, project
-from ihoi_core.sdf.losses import Batch
+from ihoi_core.training.losses import Batch
+from ihoi_core.sdf.hand_view import Pose, hand_crop, model_keypoints_c, model_keypoints_uv
 from ihoi_core.sdf.network import HandCondition
 
 
@@ -89,15 +90,6 @@ def decode_png(data: bytes) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
 
 
-@dataclass
-class Pose:
-    """A hand pose to condition on (numpy)."""
-
-    articulation: np.ndarray  # (15, 3) radians
-    scale: float
-    c_T_w: np.ndarray  # (4, 4)
-
-
 def perturb_pose(pose: Pose, rng: np.random.Generator, articulation_sigma: float,
                  rotation_sigma: float, translation_sigma: np.ndarray,
                  scale_sigma: float) -> Pose:
@@ -116,31 +108,6 @@ def to_hand_frame(n_points: np.ndarray, true_c_T_w: np.ndarray, c_T_w: np.ndarra
     w_points = n_points * NORM_HALF_SIZE_M + NORM_CENTER_W
     w_T_true = invert_transform(c_T_w) @ true_c_T_w
     return ((w_points @ w_T_true[:3, :3].T + w_T_true[:3, 3]) - NORM_CENTER_W) / NORM_HALF_SIZE_M
-
-
-def model_keypoints_c(poses: list[Pose]) -> list[np.ndarray]:
-    """(21, 3) camera-frame metres per pose: the hand model's keypoints (one FK call)."""
-    art = torch.as_tensor(np.stack([p.articulation for p in poses]), dtype=torch.float64)
-    scale = torch.as_tensor([p.scale for p in poses], dtype=torch.float64)
-    _, w_keypoints = forward_kinematics(art, scale)
-    return [w_kp @ p.c_T_w[:3, :3].T + p.c_T_w[:3, 3]
-            for p, w_kp in zip(poses, w_keypoints.numpy())]
-
-
-def model_keypoints_uv(poses: list[Pose], Ks: list[np.ndarray]) -> list[np.ndarray]:
-    """(21, 2) pixels per pose: the hand model's keypoints projected with its K."""
-    return [project(K, c_kp) for K, c_kp in zip(Ks, model_keypoints_c(poses))]
-
-
-def hand_crop(image: np.ndarray, K: np.ndarray, pose: Pose, crop_size: int, crop_scale: float,
-              scale_factor: float = 1.0, shift: tuple[float, float] = (0.0, 0.0),
-              uv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The encoder's input for one hand: (S, S, 3) uint8 crop and its (3, 3) intrinsics. The box
-    is around the pose's projected model keypoints uv (computed if not given)."""
-    if uv is None:
-        uv = model_keypoints_uv([pose], [K])[0]
-    box = box_around(uv, crop_scale, scale_factor=scale_factor, shift=shift)
-    return crop_image(image, box, crop_size), crop_intrinsics(K, box, crop_size)
 
 
 def collate(crops: list[np.ndarray], crop_Ks: list[np.ndarray], n_points: list[np.ndarray],

@@ -32,13 +32,13 @@ import torch
 
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.refine import RefineConfig, refine_hand
-from ihoi_core.sdf.dataset import Pose
-from ihoi_core.sdf.eval_data import hand_result, load_eval_samples, random_subset
-from ihoi_core.sdf.evaluate import (_noise_model, bootstrap_mean, condition_pose, score_mesh,
+from ihoi_core.sdf.hand_view import Pose
+from ihoi_core.evaluation.eval_data import hand_result, load_eval_samples, random_subset
+from ihoi_core.evaluation.evaluate import (_noise_model, bootstrap_mean, condition_pose, score_mesh,
                                     sheet_samples)
 from ihoi_core.sdf.object_model import SDFObjectModel
-from ihoi_core.sdf.progress import ProgressBar
-from ihoi_core.sdf.simulation import (FREE_FALL_MM, FRICTION, MASS_KG, STEPS,
+from ihoi_core.training.progress import ProgressBar
+from ihoi_core.evaluation.simulation import (FREE_FALL_MM, FRICTION, MASS_KG, STEPS,
                                       simulation_displacement_mm)
 from ihoi_core.types import CameraIntrinsics
 
@@ -138,7 +138,7 @@ def _before_after_row(sample, intr: CameraIntrinsics, hand0, mesh0, hand1, mesh1
     """The image with hand and object, and a side view, before and after; then the true hand
     and surface from the same side."""
     from ihoi_core.overlay import HAND_COLOR, OBJECT_COLOR, render_mesh
-    from ihoi_core.sdf.report import draw_points, label, novel_view
+    from ihoi_core.evaluation.report import draw_points, label, novel_view
     centre = sample.c_surface.mean(0)
     tiles = []
     for tag, hand, obj in (('before', hand0, mesh0), ('after', hand1, mesh1)):
@@ -213,5 +213,5 @@ def markdown(report: dict) -> str:
               'true wrist frame (evaluate.py).',
               f'Simulation: hand fixed, object convex hull of {MASS_KG:g} kg, gravity along '
               f'camera +y for {STEPS} steps of 1/240 s, friction {FRICTION:g} (prior work\'s '
-              f'settings, ihoi_core/sdf/simulation.py); free fall is {FREE_FALL_MM:.0f} mm.']
+              f'settings, docs/experiments/refinement.md); free fall is {FREE_FALL_MM:.0f} mm.']
     return '\n'.join(lines) + '\n'

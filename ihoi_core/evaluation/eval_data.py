@@ -12,7 +12,8 @@ from ihoi_core.data.format import read_shard
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.hand_model import forward_kinematics
 from ihoi_core.sdf.crop import project
-from ihoi_core.sdf.dataset import Pose, split_shards
+from ihoi_core.training.dataset import split_shards
+from ihoi_core.sdf.hand_view import Pose
 from ihoi_core.types import CameraIntrinsics, HandResult
 
 

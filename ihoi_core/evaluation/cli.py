@@ -1,41 +1,17 @@
-"""`ihoi train ...` and `ihoi eval ...` (register() adds them to the top CLI's subparsers);
-`python -m ihoi_core.sdf.cli` runs them alone."""
+"""`ihoi eval`, `eval-refine`, `eval-refine-truth` and `eval-ceiling` (register() adds them to
+the top CLI's subparsers); `python -m ihoi_core.evaluation.cli` runs them alone."""
 from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 
-from ihoi_core.sdf.config import CONDITIONINGS, ModelConfig, TrainConfig, replace_fields
+from ihoi_core.sdf.config import replace_fields
 
 
 def register(subparsers) -> None:
-    """Add the train, eval, eval-refine, eval-refine-truth and eval-ceiling commands to an
+    """Add the eval, eval-refine, eval-refine-truth and eval-ceiling commands to an
     argparse subparsers object."""
-    t = subparsers.add_parser('train', help='train the object SDF model (resumable)',
-                              description='Train the SDF model from scratch on a dataset '
-                              'folder; rerun the same command to resume from '
-                              'OUT/checkpoints/latest.pt.')
-    t.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
-    t.add_argument('-o', '--out', type=Path, required=True, help='run folder')
-    t.add_argument('--conditioning', choices=CONDITIONINGS, default='joints',
-                   help="'joints' (ours), 'none' or 'raw_pose' (the ablations)")
-    t.add_argument('--iterations', type=int, help='total iterations (default from TrainConfig)')
-    t.add_argument('--minutes', type=float, help='wall-clock budget of this run, minutes')
-    t.add_argument('--batch-size', type=int)
-    t.add_argument('--points', type=int, help='query points per image per iteration')
-    t.add_argument('--lr', type=float, help='peak learning rate')
-    t.add_argument('--seed', type=int)
-    t.add_argument('--threads', type=int)
-    t.add_argument('--checkpoint-every', type=int)
-    t.add_argument('--articulation-jitter', type=float,
-                   help='Gaussian noise on each articulation parameter, radians '
-                   '(default AugmentConfig.articulation_sigma_rad)')
-    t.add_argument('--no-resume', action='store_true', help='start over even if a checkpoint '
-                   'exists (it is overwritten)')
-    t.set_defaults(func=_train)
-
     e = subparsers.add_parser('eval', help='evaluate object reconstruction (F-score, CD, IV)')
     e.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
     e.add_argument('--split', action='append', help='split(s) to evaluate (default: test); '
@@ -139,24 +115,9 @@ def _refine_config(args):
                           max_change_rad=args.max_change_rad)
 
 
-def _train(args) -> int:
-    from ihoi_core.sdf.checkpoint import export_weights
-    from ihoi_core.sdf.train import train
-    cfg = replace_fields(TrainConfig(), iterations=args.iterations, minutes=args.minutes,
-                         batch_size=args.batch_size, points_per_sample=args.points,
-                         learning_rate=args.lr, seed=args.seed, threads=args.threads,
-                         checkpoint_every=args.checkpoint_every,
-                         **{'augment.articulation_sigma_rad': args.articulation_jitter})
-    model_cfg = replace(ModelConfig(), conditioning=args.conditioning)
-    latest = train(args.data, args.out, model_cfg, cfg, resume=not args.no_resume)
-    export_weights(latest, args.out / 'weights.pt')
-    print(f'weights: {args.out / "weights.pt"}; curves: {args.out / "loss_curves.png"}')
-    return 0
-
-
 def _chosen_conditions(requested: list[str] | None) -> list[str]:
     """The --conditions of ihoi eval and eval-ceiling, checked; default: all of them."""
-    from ihoi_core.sdf.evaluate import CONDITIONS
+    from ihoi_core.evaluation.evaluate import CONDITIONS
     conditions = requested or list(CONDITIONS)
     unknown = set(conditions) - set(CONDITIONS)
     if unknown:
@@ -167,8 +128,8 @@ def _chosen_conditions(requested: list[str] | None) -> list[str]:
 def _eval(args) -> int:
     import torch
 
-    from ihoi_core.sdf.evaluate import evaluate
-    from ihoi_core.object_loading import SHIPPED_WEIGHTS
+    from ihoi_core.evaluation.evaluate import evaluate
+    from ihoi_core.sdf import SHIPPED_WEIGHTS
     from ihoi_core.sdf.object_model import SDFObjectModel
     torch.set_num_threads(args.threads)
     from ihoi_core.sdf.config import InferenceConfig
@@ -189,9 +150,9 @@ def _eval(args) -> int:
 def _eval_refine(args) -> int:
     import torch
 
-    from ihoi_core.object_loading import SHIPPED_WEIGHTS
+    from ihoi_core.sdf import SHIPPED_WEIGHTS
     from ihoi_core.sdf.object_model import SDFObjectModel
-    from ihoi_core.sdf.refine_eval import evaluate_refinement
+    from ihoi_core.evaluation.refine_eval import evaluate_refinement
     torch.set_num_threads(args.threads)
     model = SDFObjectModel(args.weights or SHIPPED_WEIGHTS)
     config = _refine_config(args)
@@ -205,7 +166,7 @@ def _eval_refine(args) -> int:
 def _eval_refine_truth(args) -> int:
     import torch
 
-    from ihoi_core.sdf.refine_truth import evaluate_refinement_truth
+    from ihoi_core.evaluation.refine_truth import evaluate_refinement_truth
     torch.set_num_threads(1)  # the shipped report's setting (the simulation is chaotic)
     evaluate_refinement_truth(args.data, args.out, args.split, args.max_samples,
                               _refine_level(args),
@@ -216,7 +177,7 @@ def _eval_refine_truth(args) -> int:
 
 
 def _eval_ceiling(args) -> int:
-    from ihoi_core.sdf.ceiling import evaluate_ceiling
+    from ihoi_core.evaluation.ceiling import evaluate_ceiling
     conditions = _chosen_conditions(args.conditions)
     evaluate_ceiling(args.data, args.out, args.split, conditions, args.max_samples, args.seed)
     print((args.out / 'ceiling.md').read_text())

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from ihoi_core.sdf.dataset import Pose
+from ihoi_core.sdf.hand_view import Pose
 from ihoi_core.hand_model import forward_kinematics_np
 
 _TIPS = (4, 8, 12, 16, 20)

@@ -1,6 +1,6 @@
 """Throughput and latency figures of the SDF model (printed, not asserted).
 
-`python -m ihoi_core.sdf.bench train` measures training iterations per second of candidate sizes
+`python -m ihoi_core.evaluation.bench train` measures training iterations per second of candidate sizes
 on synthetic tensors; `... query` the per-point query cost; `... latency --weights W --data D`
 the object stage per image (crop + encode, coarse-to-fine queries, marching cubes) on a split.
 They report wall-clock and process CPU time, since other processes on a shared machine inflate
@@ -18,7 +18,7 @@ import torch
 
 from ihoi_core.sdf.config import (DecoderConfig, InferenceConfig, ModelConfig, TrainConfig,
                                   replace_fields)
-from ihoi_core.sdf.losses import Batch, sdf_losses
+from ihoi_core.training.losses import Batch, sdf_losses
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF
 
 
@@ -84,9 +84,9 @@ def object_latency(weights: Path | None, data: Path, split: str, samples: int,
     one voxel from the coarse-to-fine surface (what the band missed)."""
     from scipy.spatial import cKDTree
 
-    from ihoi_core.sdf.eval_data import hand_result, load_eval_samples
+    from ihoi_core.evaluation.eval_data import hand_result, load_eval_samples
     from ihoi_core.sdf.meshing import dense_grid, marching_cubes, sparse_grid
-    from ihoi_core.sdf.metrics import point_metrics, sample_surface
+    from ihoi_core.evaluation.metrics import point_metrics, sample_surface
     from ihoi_core.sdf.object_model import SDFObjectModel
     om = (SDFObjectModel(weights, inference) if weights else
           SDFObjectModel(config=inference, model=HandObjectSDF(ModelConfig())))
@@ -167,7 +167,7 @@ def main(argv=None) -> None:
             parser.error('latency needs --data')
         inference = replace_fields(InferenceConfig(), band_factor=args.band_factor,
                                    max_points=args.max_points)
-        from ihoi_core.object_loading import SHIPPED_WEIGHTS
+        from ihoi_core.sdf import SHIPPED_WEIGHTS
         weights = None if args.random_weights else args.weights or SHIPPED_WEIGHTS
         r = object_latency(weights, args.data, args.split, args.samples, args.check_dense,
                            inference)

@@ -1,0 +1,62 @@
+"""`ihoi train` (register() adds it to the top CLI's subparsers); `python -m ihoi_core.training.cli`
+runs it alone."""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from ihoi_core.sdf.config import CONDITIONINGS, ModelConfig, TrainConfig, replace_fields
+
+
+def register(subparsers) -> None:
+    """Add the train command to an argparse subparsers object."""
+    t = subparsers.add_parser('train', help='train the object SDF model (resumable)',
+                              description='Train the SDF model from scratch on a dataset '
+                              'folder; rerun the same command to resume from '
+                              'OUT/checkpoints/latest.pt.')
+    t.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
+    t.add_argument('-o', '--out', type=Path, required=True, help='run folder')
+    t.add_argument('--conditioning', choices=CONDITIONINGS, default='joints',
+                   help="'joints' (ours), 'none' or 'raw_pose' (the ablations)")
+    t.add_argument('--iterations', type=int, help='total iterations (default from TrainConfig)')
+    t.add_argument('--minutes', type=float, help='wall-clock budget of this run, minutes')
+    t.add_argument('--batch-size', type=int)
+    t.add_argument('--points', type=int, help='query points per image per iteration')
+    t.add_argument('--lr', type=float, help='peak learning rate')
+    t.add_argument('--seed', type=int)
+    t.add_argument('--threads', type=int)
+    t.add_argument('--checkpoint-every', type=int)
+    t.add_argument('--articulation-jitter', type=float,
+                   help='Gaussian noise on each articulation parameter, radians '
+                   '(default AugmentConfig.articulation_sigma_rad)')
+    t.add_argument('--no-resume', action='store_true', help='start over even if a checkpoint '
+                   'exists (it is overwritten)')
+    t.set_defaults(func=_train)
+
+
+def _train(args) -> int:
+    from ihoi_core.sdf.checkpoint import export_weights
+    from ihoi_core.training.train import train
+    cfg = replace_fields(TrainConfig(), iterations=args.iterations, minutes=args.minutes,
+                         batch_size=args.batch_size, points_per_sample=args.points,
+                         learning_rate=args.lr, seed=args.seed, threads=args.threads,
+                         checkpoint_every=args.checkpoint_every,
+                         **{'augment.articulation_sigma_rad': args.articulation_jitter})
+    model_cfg = replace(ModelConfig(), conditioning=args.conditioning)
+    latest = train(args.data, args.out, model_cfg, cfg, resume=not args.no_resume)
+    export_weights(latest, args.out / 'weights.pt')
+    print(f'weights: {args.out / "weights.pt"}; curves: {args.out / "loss_curves.png"}')
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog='ihoi', description=__doc__.splitlines()[0])
+    register(parser.add_subparsers(dest='command', required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
