@@ -40,12 +40,9 @@ class HandFitConfig:
     min_scale: float = 0.6  # smallest hand scale accepted (0.6 = 11 cm hand, a child's)
     max_scale: float = 1.5  # largest hand scale accepted
     # The operator's hand length (wrist crease to middle fingertip, metres), if known: the fit
-    # uses it instead of the size estimated from MediaPipe's metric keypoints (off by 16% RMS on
-    # our renders). The fitted depth is no better for it on the renders (18% of the distance,
-    # median, either way): that error comes from MediaPipe's 2D keypoints (`python -m
-    # ihoi_core.evaluation.fit_depth`). The object network gets the right hand size, though: `ihoi
-    # eval`'s mediapipe_known_size condition, F@5 +0.019 [+0.007, +0.032] on 347 test renders.
-    # None: estimate the size.
+    # uses it instead of the size estimated from MediaPipe's metric keypoints. It gives the
+    # object network the right hand size; the fitted depth does not improve, as its error comes
+    # from the 2D keypoints (docs/evaluation.md). None: estimate the size.
     hand_length_m: float | None = None
 
     def __post_init__(self):
@@ -71,7 +68,7 @@ _REST_ROT = _SKELETON.rest_rot.numpy().astype(np.float64)
 _LOWER, _UPPER = articulation_limits()
 _, _REST_KEYPOINTS = forward_kinematics_np(np.zeros((15, 3)))
 # Palm spans measure the hand's size: long and rigid, so keypoint noise barely biases them
-# (short finger bones lengthen by ~15% under 5 mm of noise).
+# (short finger bones lengthen under keypoint noise).
 _PALM_SPANS = ((0, 5), (0, 9), (0, 13), (0, 17), (5, 17))
 _REST_PALM_LENGTH = sum(np.linalg.norm(_REST_KEYPOINTS[b] - _REST_KEYPOINTS[a])
                         for a, b in _PALM_SPANS)

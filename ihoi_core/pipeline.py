@@ -29,7 +29,7 @@ class PipelineConfig:
     hand: str = 'all'
     max_image_pixels: int = 4096 * 4096  # larger images are rejected (InputError)
     # Below this MediaPipe handedness score, fit both sides and keep the lower reprojection error
-    # (the mirrored fit of the wrong side misses by ~2x; measured on real and rendered hands).
+    # (the mirrored fit of the wrong side reprojects clearly worse).
     handedness_check_below: float = 0.9
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     fit: HandFitConfig = field(default_factory=HandFitConfig)

@@ -27,73 +27,30 @@ SdfFn = Callable[[torch.Tensor], torch.Tensor]  # (N, 3) camera-frame metres -> 
 
 @dataclass(frozen=True)
 class RefineConfig:
-    """Settings of the refinement."""
+    """Settings of the refinement; the runs that chose the defaults are in
+    docs/experiments/refinement.md."""
 
-    # 6 steps of 0.06 (not 20 of 0.02): on 30 test images at noise 1x the same keypoint error
-    # and a lower intersection volume in 30% of the time (`ihoi eval-refine ... --iterations N
-    # --lr X`); with the recompute the whole refinement stays near 100 ms on 2 cores
-    # (`ihoi bench --refine`).
-    iterations: int = 6  # Adam steps
+    iterations: int = 6  # Adam steps; a few large steps do as well as many small ones, faster
     lr: float = 0.06  # Adam step size of the articulation and the wrist rotation, radians
     lr_translation_m: float = 0.005  # Adam step size of the wrist translation, metres
-    # Pulling from further, harder, with a softer push out (tau 30 mm, contact 2, penetration
-    # 10) closes MediaPipe's open fingers onto the true object (`ihoi eval-refine-truth --level
-    # mediapipe`, 137 samples: contact 0.66 -> 0.96, simulation -13.4 mm [-21.0, -5.6]; the
-    # defaults: +1.8 [-1.8, +5.5] on 347). With the network's field it does not pay
-    # (`ihoi eval-refine ... --tau-mm 30 --w-contact 2 --w-penetration 10`, paired after -
-    # before, 1 thread): MediaPipe's fits, 347: simulation -4.5 mm [-9.1, +0.1] but intersection
-    # +0.23 cm³ (+30%); noise 1x, 512: simulation +1.2 [-2.8, +5.2], intersection -23% (the
-    # defaults: -42%). Keeping penetration at 30 (tau 30 mm, contact 2): MediaPipe's fits
-    # -0.9 mm [-5.8, +3.8], intersection -15%; noise 1x +3.0 [-1.2, +7.2], -37%. So the
-    # defaults stay.
+    # A longer, stronger pull (tau 30 mm, contact 2) did not pay with the network's field.
     tau_m: float = 0.01  # contact points nearer than this to the object are pulled onto it
     epsilon_m: float = 0.001  # contact margin: a gap this small counts as touching
     # Contact-region points (finger pads, palm) may sit this deep inside the object without
     # penalty, and the contact term pulls them into that band: skin that presses on an object.
-    # Meant to keep the object held in the simulation. Paired after - before at noise 1x, all
-    # runs by 27d47a6 (`ihoi eval-refine ... --contact-depth-mm D [--w-penetration P]`; the
-    # intervals are another bootstrap draw than the reports', so they differ a little):
-    # keypoint error mm / intersection cm³ / F@5 / simulation mm
-    #   test, 512:   0          -7.1 / -0.75 (-42%) / +0.001 / +2.3 [-1.8, +6.3]
-    #                2 mm       -7.2 / -0.68 (-38%) / +0.002 / +0.8 [-3.0, +4.7]
-    #                2 mm, P 60 -7.0 / -0.82 (-46%) / +0.002 / +0.2 [-3.4, +4.0]
-    #   cones, 515:  0          -6.5 / -0.41 (-26%) / -0.000 / -0.4 [-4.1, +3.7]
-    #                2 mm, P 60 -6.4 / -0.32 (-21%) / -0.000 / +1.7 [-2.1, +6.2]
-    # The test-split gain in simulation does not carry to the held-out family, where
-    # intersection and simulation both get worse: off by default.
+    # Off: it did not keep the object held in the simulation on the held-out family.
     contact_depth_m: float = 0.0
-    # The predicted field is shallow where fingers overlap the object (1-2 mm deep over many
-    # vertices), so at weight 1 the keypoint term dominated and intersection rose against the
-    # fixed field. `ihoi eval-refine --level 1.0 --max-samples 150`, intersection volume cm³
-    # and object F@5 before -> after (with the recompute), on the 7,000-iteration weights (the
-    # shipped ones: docs/eval/refine_report_*.md):
-    #   penetration 1, keypoints 1: 1.15 -> 1.01, 0.056 -> 0.048 (150 scored)
-    #   penetration 100, keypoints 1: 1.10 -> 0.65, 0.057 -> 0.049 (146 scored: 4 hands were
-    #   later refused as too near the camera)
-    #   penetration 30, keypoints 0.3: 1.10 -> 0.74, 0.057 -> 0.053 (146; the defaults)
+    # High because the predicted field is shallow where fingers overlap the object (1-2 mm
+    # deep), so at weight 1 the keypoint term dominates and the intersection rises.
     w_penetration: float = 30.0  # weight of the penetration term (per mm of depth)
-    # A stronger pull onto the surface does not make the object stay in the fixed hand: paired
-    # against 0.5 at noise 1x (146 test samples, 9,400-iteration weights), intersection after
-    # refinement +0.16 [+0.06, +0.28] cm³ at 2 and +0.35 [+0.18, +0.52] at 5, simulation
-    # -3.3 [-7.9, +1.9] and -1.8 [-8.2, +5.0] mm, keypoint error +0.2 and +0.6 mm.
-    w_contact: float = 0.5  # weight of the contact term (per mm of gap)
+    w_contact: float = 0.5  # weight of the contact term (per mm of gap); stronger did not pay
     w_keypoints: float = 0.3  # weight of the 2D keypoint term (per (5% of the hand box)^2)
     w_prior: float = 1.0  # weight of staying near the initial articulation (per rad^2)
     optimize_wrist: bool = False  # also adjust the wrist rotation and translation
     # Trust region: no articulation parameter moves further than this from its start (radians;
     # None: unbounded). Adam moves every parameter by about `lr` per step whatever its gradient,
-    # so unbounded, 6 steps can straighten a whole finger to leave a shallow overlap. Paired
-    # after - before at noise 1x (`ihoi eval-refine ... --max-change-rad X`, 9,400-iteration
-    # weights, runs made before 420250b; its 1e-7 m meshing change alone moved the first
-    # simulation figure to +2.3, see simulation.py on its chaos):
-    # keypoint error mm / intersection cm³ / F@5 / simulation mm
-    #   test, 512:   None -7.1 / -0.75 (-42%) / +0.001 / +4.1 [+0.1, +7.9]
-    #                0.18 -4.7 / -0.54 (-30%) / +0.002 / +1.1 [-2.5, +4.7]
-    #                0.12 -3.5 / -0.37 (-21%) / +0.003 / -1.3 [-4.4, +2.0]
-    #   cones, 515:  None -6.5 / -0.41 (-26%) / +0.000 / -0.1 [-4.2, +4.0]
-    #                0.12 -3.2 / -0.13 (-9%)  / +0.002 / +0.1 [-3.4, +3.4]
-    # The bound halves the keypoint gain and the intersection drop, and its simulation gain on
-    # the test split does not carry to the held-out family: off by default.
+    # so unbounded, 6 steps can straighten a whole finger to leave a shallow overlap. Off: a
+    # bound halved the keypoint gain and the intersection drop.
     max_change_rad: float | None = None
     max_points: int = 1500  # hand surface points used per step (contact regions always kept)
 
@@ -187,8 +144,8 @@ def refine_hand(mesh: HandMesh, articulation: np.ndarray, scale: float, c_T_w: n
 
 def warm_up_refinement(mesh: HandMesh) -> None:
     """Run one refinement step on a made-up hand and ball: the first refinement of a process
-    costs about 1.5 s more than the others (autograd and optimizer set-up), which the first
-    camera frame of a live node should not pay."""
+    pays a one-off set-up cost (autograd and optimizer) that the first camera frame of a live
+    node should not pay."""
     intrinsics = CameraIntrinsics.default_for(640, 480)
     c_T_w = np.eye(4)
     c_T_w[2, 3] = 0.5

@@ -3,8 +3,8 @@
 Nothing published carries a NaN: a hand or mesh with non-finite values is dropped (and reported in
 `ResultMessages.problems`) instead. Mesh markers are returned already serialized (CDR bytes, which
 `Publisher.publish` and rosbags writers take as they are): building a Marker's points one
-geometry_msgs/Point at a time costs about 140 ms for a 5k-triangle mesh on this machine, the byte
-splice below well under a millisecond.
+geometry_msgs/Point at a time is far too slow for meshes of thousands of triangles; the byte
+splice below is not.
 """
 from __future__ import annotations
 

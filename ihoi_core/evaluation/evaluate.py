@@ -11,11 +11,11 @@ rate is reported. Intersection volume is between the hand mesh in the conditioni
 predicted object: the plausibility of what the system outputs.
 
 Two frames are scored. The camera frame is the headline: it is what a robot receives, and the
-estimator's wrist error (mostly depth, ~11 cm RMS at 1x) moves the object with the hand. The wrist
-frame is the protocol of the paper's released code: the prediction in the conditioning hand's
-wrist frame against the truth in the true hand's wrist frame (metres, no rescaling), so that the
-wrist's rigid pose error cancels and only the articulation and hand-scale errors remain. Under the
-true pose the two frames give the same figures.
+estimator's wrist error (mostly depth) moves the object with the hand. The wrist frame is the
+protocol of the paper's released code: the prediction in the conditioning hand's wrist frame
+against the truth in the true hand's wrist frame (metres, no rescaling), so that the wrist's
+rigid pose error cancels and only the articulation and hand-scale errors remain. Under the true
+pose the two frames give the same figures.
 """
 from __future__ import annotations
 

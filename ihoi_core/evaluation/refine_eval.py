@@ -4,9 +4,9 @@ test-time refinement (refine.py), under a noisy hand pose.
 Per sample: the conditioning pose is the true pose with Gaussian noise at `level` x the measured
 MediaPipe-fit error (noise.py), or with level 'mediapipe' MediaPipe's own fit. The 2D keypoints
 the refinement keeps the hand on are the true keypoints plus `keypoint_sigma_px` of pixel noise
-(MediaPipe's measured error on the renders is 4-5 px). The synthetic noise does not agree with
-those keypoints, so the keypoint term alone corrects part of it; MediaPipe's fit already agrees
-with them (it was fitted to them), the harder and more realistic case. Reported before and
+(about MediaPipe's error on the renders). The synthetic noise does not agree with those
+keypoints, so the keypoint term alone corrects part of it; MediaPipe's fit already agrees with
+them (it was fitted to them), the harder and more realistic case. Reported before and
 after, means with bootstrap 95% intervals:
 - EPE: mean 3D keypoint error against the true hand, camera frame, mm;
 - intersection volume between the hand and the predicted object, cm^3;

@@ -15,28 +15,9 @@ with the parameters of Hasson et al.'s released simulation (obman_train, simulat
 - STEPS steps of TIME_STEP_S (0.146 s), SOLVER_ITERATIONS solver iterations; the result is
   |c(end) - c(0)| in mm. Free fall over that time is FREE_FALL_MM (107 mm), the ceiling of an
   object that the hand does not hold.
-An earlier version simulated 1 s with friction 0.8: then even the true objects in the true hands
-of our synthetic grasps fell (median 4.4 m over 40 test samples; they rest on the fingers
-without squeezing forces), so the metric could not tell grasps apart.
-
-The outcome is chaotic where the object rests on several contacts: moving the object mesh by
-1-14 micrometres before the run changed the displacement by more than 10 mm on 4 of 24 test
-samples at noise 1x; the range over the 5 starts was 4.1 mm on average (27d47a6). Compare
-runs paired per sample, over hundreds of samples, and made by the same code: the same 512
-samples before and after a meshing change that moved vertices by at most 1.2e-7 m (420250b)
-differed on 237 single results, and their mean by 1.3 mm. The torch thread count does the
-same: `ihoi eval-refine --level mediapipe` with 1 and with 2 threads gave a paired change of
-+3.3 and +2.8 mm (130 of 347 "after" results differed).
-
-What it rewards on our grasps (`ihoi eval-refine-truth`: the true object's hull, exact in the
-noisy hand's wrist frame, 520 test samples at noise 1x, paired against the noisy articulation):
-the true articulation does not lower it (+0.9 mm [-3.3, +5.0]), and the refinement, which
-takes the intersection from 8.05 to 3.26 cm³, raises it by +12.5 mm [+8.9, +16.1]. On the
-held-out cones, whose hull is the object, the true grasp (0.003 cm³ inside the object) falls
-+11.1 mm [+7.0, +15.2] further than the noisy hand (6.7 cm³ inside). The synthetic grasps do
-not squeeze the object, so a fixed hand holds it only where it is wedged. MediaPipe's fits
-differ: their fingers often miss the object (contact 0.76 against 0.96), and there the true
-articulation is held better (-17.4 mm [-22.6, -12.3], 347 test samples).
+The outcome is chaotic where the object rests on several contacts: compare runs paired per
+sample, over hundreds of samples, made by the same code and torch thread count.
+docs/experiments/refinement.md records why these settings and what the metric rewards.
 """
 from __future__ import annotations
 

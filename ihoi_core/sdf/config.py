@@ -1,6 +1,7 @@
 """Typed configs of the SDF model, its training and its inference (one dataclass per component).
 
-Sizes were chosen by measured throughput on 2 CPU cores; see the issue-4 report in the model card.
+Sizes fit the training budget on 2 CPU cores (ihoi_core/weights/MODEL_CARD.md); the inference
+defaults were chosen by the runs in docs/experiments/meshing.md.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ class EncoderConfig:
     """The image encoder: a small ResNet feature pyramid on the square hand crop."""
 
     crop_size: int = 128  # side of the square hand crop fed to the encoder, pixels
-    # Object surface outside the crop on 96 renders: 10% at crop_scale 1.5, 2.4% at 2.0.
+    # Large enough that little of a held object's surface falls outside the crop.
     crop_scale: float = 2.0  # crop side / longer side of the hand keypoints' bounding box
     stem_channels: int = 32  # channels of the stride-2 stem convolution
     stage_channels: tuple[int, ...] = (32, 64, 128, 256)  # one residual stage per pyramid level
@@ -105,28 +106,16 @@ class InferenceConfig:
     levels: int = 3  # refinements, each halving the spacing: 9 -> 17 -> 33 -> 65 points per axis
     # Refine cells whose smallest corner |sdf| <= band_factor x cell diagonal. 0.5 is exact for a
     # true SDF (a surface point is within half a diagonal of some corner), but the trained field
-    # is small over wide regions, so 0.5 queries many points and then hits the max_points cap
-    # before the finest level. The shipped weights on 48 test images (true pose, 2 cores),
-    # `python -m ihoi_core.evaluation.bench latency --data D --samples 48 --band-factor B
-    # --max-points P`:
-    #   B 0.5, P 40000: 27.8k points, 163 ms median, F5 0.298
-    #   B 0.1, P 40000: 19.6k points, 132 ms median, F5 0.295
-    #   B 0.1, P 24000: 15.2k points, 110 ms median (p90 118 ms), F5 0.301 (the defaults)
-    # A field whose surface is thinner than the coarse values suggest (the raw-pose ablation's:
-    # no mesh on 15 of 32 images at 0.1) needs the exact band: hence the fallback, and
-    # `ihoi eval` meshes every variant at 0.5.
+    # is small over wide regions, so 0.5 queries many points and hits the max_points cap before
+    # the finest level; 0.1 scores the same, faster. A field whose surface is thinner than the
+    # coarse values suggest needs the exact band: hence the fallback.
     band_factor: float = 0.1
     fallback_band_factor: float = 0.5  # meshed again with this when band_factor finds no surface
     max_points: int = 24000  # cap on queried points per image (bounds latency, see meshing.py)
     chunk_size: int = 4096  # query points per network call (larger chunks spill the caches)
     # A held object touches its hand: keep only the mesh pieces that come within this distance
     # of the conditioning hand's surface (the nearest piece when none does); None keeps all.
-    # Off: with noisy hands the pieces away from the hand are often real. Paired against None
-    # on the training data's val split (`ihoi eval data/grasps_v1 --split val --conditions true
-    # noise1 mediapipe --max-gap-to-hand-m G`, 300 samples, 195 with a MediaPipe fit), F@5 /
-    # Chamfer mm:
-    #   G 0.01: true +0.005 / -0.6; noise 1x -0.003 / +2.7; MediaPipe fits -0.007 / +3.7
-    #   G 0.02: true +0.004 / -0.5; noise 1x -0.002 / +2.2; MediaPipe fits -0.002 / +3.0
+    # Off: with noisy hands the pieces away from the hand are often real.
     max_gap_to_hand_m: float | None = None
 
 
