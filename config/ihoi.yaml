@@ -1,22 +1,49 @@
-# Parameters of ihoi_node with their defaults (see ihoi_ros/node.py, NodeSettings).
+# Parameters of ihoi_node with their defaults. Generated from ihoi_ros/interface.py:
+#   python -m ihoi_ros.interface --yaml > config/ihoi.yaml
 # Use: ihoi_node --ros-args --params-file config/ihoi.yaml
 ihoi_node:
   ros__parameters:
-    image_topic: image  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
-    camera_info_topic: camera_info  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy below
-    hand: all  # which hands get an object: all (each its own), largest, right or left
-    max_hands: 2  # hands MediaPipe looks for per frame (1 for a single operator)
-    tracking: false  # MediaPipe's video mode (follow hands between frames); false = detect each
-    hand_length_m: 0.0  # the operator's hand, wrist to middle fingertip (metres); 0 = estimate
-    fx: 0.0  # fallback intrinsics in pixels until a CameraInfo arrives; 0 = default:
-    fy: 0.0  # focal length = the longer image side, principal point = the image centre
+    # Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)
+    image_topic: 'image'
+    # Input CameraInfo topic; '' = <image topic's namespace>/camera_info, as image_transport does;
+    # 'none' = use fx, fy, cx, cy. An unusable CameraInfo (k all zeros, NaN, focal length <= 0) is
+    # ignored with a warning: the last good one stays
+    camera_info_topic: ''
+    # Input reliability: auto = as the image topic's publishers (reliable if all are, best-effort
+    # until one is seen), reliable, or best_effort (one of auto, reliable, best_effort)
+    qos: 'auto'
+    # Which hands get an object: all (Marker id k = hand k; id 0 and the joint states are the
+    # largest), or only the largest, the largest right or left (one of all, largest, right, left;
+    # can change at runtime)
+    hand: 'all'
+    # Hands MediaPipe looks for per frame (1 to 4)
+    max_hands: 2
+    # MediaPipe's video mode: follow tracked hands between frames, detect only while fewer than
+    # max_hands are tracked (frames in order)
+    tracking: false
+    # The operator's hand, wrist crease to middle fingertip, metres, for every hand instead of
+    # MediaPipe's estimate; 0 = estimate (0 to 0.4)
+    hand_length_m: 0.0
+    # Focal length x, pixels, while no usable CameraInfo came; 0 = not given (one given focal
+    # length serves both axes; none: the longer image side) (0 to 100000; can change at runtime)
+    fx: 0.0
+    # Focal length y, pixels (as fx) (0 to 100000; can change at runtime)
+    fy: 0.0
+    # Principal point x, pixels (as fx); 0 = the image centre (0 to 100000; can change at runtime)
     cx: 0.0
+    # Principal point y, pixels (as fx); 0 = the image centre (0 to 100000; can change at runtime)
     cy: 0.0
-    checkpoint: ''  # object model weights; '' = the shipped weights (if any), none = hands only
-    mesh_resolution: 64  # finest marching-cubes grid of the object mesh: 16, 32, 64 or 128
-    refine: false  # test-time refinement of the hand against the object (a second object pass)
-    refine_iterations: 6  # its iteration budget (Adam steps), about 7 ms each
-    publish_debug_image: true  # publish ~/debug_image (the overlay; drawn only when watched)
-    reliable_qos: false  # reliable input subscriptions (bag replay) instead of sensor-data QoS
-    max_image_pixels: 16777216  # images with more pixels (here 4096 x 4096) are skipped
-    diagnostics_period_s: 5.0  # seconds between summaries on /diagnostics and in the log
+    # Object model weights; '' = the shipped ones, 'none' = hands only
+    checkpoint: ''
+    # Finest marching-cubes grid of the object mesh, cells per side (one of 16, 32, 64, 128)
+    mesh_resolution: 64
+    # Refine the hand against the predicted object (a second object pass)
+    refine: false
+    # Adam steps of the refinement (1 to 200)
+    refine_iterations: 6
+    # Publish ~/debug_image (drawn only while something subscribes) (can change at runtime)
+    publish_debug_image: true
+    # Larger images are skipped with a warning (1 to 268435456)
+    max_image_pixels: 16777216
+    # Seconds between summaries on /diagnostics and in the log (0.5 to 600)
+    diagnostics_period_s: 5.0

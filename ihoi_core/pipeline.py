@@ -13,10 +13,9 @@ from ihoi_core.hand_mesh import hand_mesh, mirror_faces
 from ihoi_core.hand_model import mirror_wrist_points
 from ihoi_core.mediapipe_hands import DetectorConfig, HandDetection, MediaPipeHands
 from ihoi_core.refine import RefineConfig, refine_hand, warm_up_refinement
+from ihoi_core.settings import DEFAULT_MAX_IMAGE_PIXELS, HAND_CHOICES
 from ihoi_core.types import (CameraIntrinsics, HandObject, HandResult, InputError, ObjectModel,
                              PipelineResult)
-
-HAND_CHOICES = ('all', 'largest', 'right', 'left')
 
 
 @dataclass(frozen=True)
@@ -27,7 +26,7 @@ class PipelineConfig:
     # the 'largest', the largest 'right' or the largest 'left'. Each extra hand costs one more
     # object stage (and refinement) per image.
     hand: str = 'all'
-    max_image_pixels: int = 4096 * 4096  # larger images are rejected (InputError)
+    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # larger images are rejected (InputError)
     # Below this MediaPipe handedness score, fit both sides and keep the lower reprojection error
     # (the mirrored fit of the wrong side misses by ~2x; measured on real and rendered hands).
     handedness_check_below: float = 0.9

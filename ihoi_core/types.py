@@ -33,6 +33,24 @@ class CameraIntrinsics:
         focal = float(max(width, height))
         return cls(focal, focal, width / 2.0, height / 2.0, int(width), int(height))
 
+    @classmethod
+    def from_values(cls, width: int, height: int, fx: float | None = None,
+                    fy: float | None = None, cx: float | None = None,
+                    cy: float | None = None) -> 'CameraIntrinsics':
+        """The intrinsics from whatever is known (CameraInfo, CLI flags, node parameters).
+
+        None or 0 means not known. One known focal length serves both axes (square pixels);
+        neither gives default_for's; an unknown principal point coordinate is the image centre.
+        Raises InputError for a non-finite value, a negative focal length or a non-positive
+        image size.
+        """
+        default = cls.default_for(width, height)
+        fx, fy, cx, cy = (0.0 if v is None else float(v) for v in (fx, fy, cx, cy))
+        fx, fy = (fx or fy or default.fx), (fy or fx or default.fy)
+        intrinsics = cls(fx, fy, cx or default.cx, cy or default.cy, int(width), int(height))
+        intrinsics.validate()
+        return intrinsics
+
     @property
     def K(self) -> np.ndarray:  # noqa: N802 (the usual name)
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])

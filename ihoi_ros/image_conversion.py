@@ -6,8 +6,6 @@ with a message raises `InputError` with a message naming it; the node logs it an
 """
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 
@@ -67,34 +65,26 @@ def rgb_to_image_fields(image_rgb: np.ndarray) -> dict:
 def camera_info_to_intrinsics(msg) -> CameraIntrinsics:
     """A sensor_msgs/CameraInfo-like message -> CameraIntrinsics from its `k` matrix.
 
-    Raises InputError for a K that is missing, non-finite or has non-positive focal lengths, and
-    for a zero image size. Ignores distortion, binning and ROI (the image is taken as is).
+    Raises InputError naming the cause for a CameraInfo that cannot be used: K all zeros (the
+    ROS convention for an uncalibrated camera), a K that is missing or non-finite, non-positive
+    focal lengths or a zero image size. Ignores distortion, binning and ROI (the image is taken
+    as is). A principal point coordinate of exactly 0 is taken as the image centre.
     """
     k = np.asarray(msg.k, dtype=np.float64).reshape(-1)
     if k.size != 9:
         raise InputError(f'camera_info k must have 9 elements, got {k.size}')
+    if not np.any(k):
+        raise InputError('camera_info is uncalibrated (k is all zeros)')
     if not np.all(np.isfinite(k)):
-        raise InputError(f'camera_info k has non-finite values: {k.tolist()}')
-    intrinsics = CameraIntrinsics(fx=float(k[0]), fy=float(k[4]), cx=float(k[2]), cy=float(k[5]),
-                                  width=int(msg.width), height=int(msg.height))
-    try:
-        intrinsics.validate()
-    except InputError as error:
-        raise InputError(f'camera_info: {error}') from None
-    return intrinsics
-
-
-def fallback_intrinsics(width: int, height: int, fx: float = 0.0, fy: float = 0.0,
-                        cx: float = 0.0, cy: float = 0.0) -> CameraIntrinsics:
-    """Intrinsics from parameters; each value that is 0 takes CameraIntrinsics.default_for's."""
-    default = CameraIntrinsics.default_for(width, height)
-    values = [v if v != 0.0 else d for v, d in
-              zip((fx, fy, cx, cy), (default.fx, default.fy, default.cx, default.cy))]
-    if not all(math.isfinite(v) for v in values):
-        raise InputError(f'non-finite fallback intrinsics {values}')
-    intrinsics = CameraIntrinsics(*values, width=int(width), height=int(height))
-    intrinsics.validate()
-    return intrinsics
+        raise InputError('camera_info k has non-finite values (NaN or inf)')
+    fx, fy, cx, cy = (float(k[i]) for i in (0, 4, 2, 5))
+    if not (fx > 0 and fy > 0):
+        raise InputError(f'camera_info focal lengths must be positive, got fx={fx:g}, '
+                         f'fy={fy:g}')
+    width, height = int(msg.width), int(msg.height)
+    if width <= 0 or height <= 0:
+        raise InputError(f'camera_info image size must be positive, got {width}x{height}')
+    return CameraIntrinsics.from_values(width, height, fx, fy, cx, cy)
 
 
 def _as_bytes_array(data) -> np.ndarray:

@@ -1,0 +1,51 @@
+"""What a user chooses about the pipeline, and the one way to build a Pipeline from it.
+
+The `ihoi` commands, `ihoi bag` and the ROS node all fill a `PipelineSettings` (from flags or
+parameters) and call `build_pipeline`. Light to import: the pipeline itself (MediaPipe, torch) is
+imported only when one is built.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+HAND_CHOICES = ('all', 'largest', 'right', 'left')
+DEFAULT_MAX_IMAGE_PIXELS = 4096 * 4096
+
+
+@dataclass(frozen=True)
+class PipelineSettings:
+    """The user-facing choices; PipelineConfig holds these and the fixed internals."""
+
+    hand: str = 'all'  # which hands get an object: all, largest, right or left
+    checkpoint: str = ''  # object model weights: '' = the shipped ones (if any), 'none' = hands
+    mesh_resolution: int = 64  # finest marching-cubes grid of the object mesh, cells per side
+    refine: bool = False  # test-time refinement of the hand against the object
+    refine_iterations: int = 6  # its iteration budget (Adam steps); RefineConfig's default
+    hand_length_m: float = 0.0  # the operator's hand, wrist to middle fingertip; 0 = estimate
+    max_hands: int = 2  # hands MediaPipe looks for per frame
+    tracking: bool = False  # MediaPipe's video mode: follow hands from frame to frame
+    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # larger images are refused (InputError)
+
+    def pipeline_config(self):
+        """The PipelineConfig these settings give (ValueError for a bad hand or hand length)."""
+        from ihoi_core.hand_fit import HandFitConfig
+        from ihoi_core.mediapipe_hands import DetectorConfig
+        from ihoi_core.pipeline import PipelineConfig
+        from ihoi_core.refine import RefineConfig
+        return PipelineConfig(
+            hand=self.hand, max_image_pixels=self.max_image_pixels,
+            detector=DetectorConfig.for_frames(self.max_hands, self.tracking),
+            fit=HandFitConfig(hand_length_m=self.hand_length_m or None), refine=self.refine,
+            refinement=RefineConfig(iterations=self.refine_iterations))
+
+
+def build_pipeline(settings: PipelineSettings):
+    """ihoi_core's Pipeline for `settings`, its object model loaded and warmed up.
+
+    Raises FileNotFoundError (a named checkpoint is missing) or ValueError (a corrupt or
+    incompatible checkpoint, a bad setting); MediaPipe's own errors pass through.
+    """
+    from ihoi_core.object_loading import load_object_model
+    from ihoi_core.pipeline import Pipeline
+    config = settings.pipeline_config()
+    return Pipeline(config, load_object_model(settings.checkpoint, settings.mesh_resolution))

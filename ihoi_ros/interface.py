@@ -1,0 +1,324 @@
+"""The ROS interface of ihoi_node, declared once: its output topics and its parameters.
+
+The node (node.py), `ihoi bag` (bag_process.py) and the demo read the topic table; the node's
+parameters, their descriptors and their validation come from `NodeSettings`; so do
+config/ihoi.yaml and the README's tables, which this module prints:
+
+    python -m ihoi_ros.interface --yaml > config/ihoi.yaml
+    python -m ihoi_ros.interface --readme README.md    # the tables between the marker lines
+
+No rclpy or message imports here (only inside the functions that need them).
+"""
+from __future__ import annotations
+
+import argparse
+import posixpath
+import re
+import sys
+import textwrap
+from dataclasses import dataclass, field, fields
+
+from ihoi_core.object_loading import MESH_RESOLUTIONS, resolve_checkpoint
+from ihoi_core.settings import HAND_CHOICES, PipelineSettings
+
+NODE_NAME = 'ihoi_node'
+QOS_CHOICES = ('auto', 'reliable', 'best_effort')
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One output topic under the node's name (`~/<name>`)."""
+
+    name: str  # relative to the node: 'hand_joint_states', 'left/wrist_pose'
+    msgtype: str  # 'sensor_msgs/msg/JointState'
+    field: str  # the ResultMessages field it carries (None there = nothing published)
+    description: str
+    others: str = ''  # a ResultMessages list published before `field` (the other hands' Markers)
+    depth: int = 5  # QoS history depth; reliable and volatile
+
+    def messages_in(self, messages) -> list:
+        """What a frame's ResultMessages publishes on this topic, in publishing order."""
+        main = getattr(messages, self.field)
+        return [*(getattr(messages, self.others) if self.others else ()),
+                *(() if main is None else (main,))]
+
+
+_JOINT_STATE = 'sensor_msgs/msg/JointState'
+_POSE_ARRAY = 'geometry_msgs/msg/PoseArray'
+_POSE = 'geometry_msgs/msg/PoseStamped'
+_MARKER = 'visualization_msgs/msg/Marker'
+OUTPUT_TOPICS = (
+    Topic('hand_joint_states', _JOINT_STATE, 'joint_state',
+          "The chosen hand's 45 joint angles (MANO order, axis-angle components)"),
+    Topic('hand_keypoints', _POSE_ARRAY, 'keypoints',
+          "The chosen hand's 21 keypoints, MediaPipe order, camera frame"),
+    Topic('wrist_pose', _POSE, 'wrist_pose', "The chosen hand's wrist pose (camera from wrist)"),
+    Topic('left/hand_joint_states', _JOINT_STATE, 'left_joint_state',
+          "The largest left hand's joint angles, with any hand policy"),
+    Topic('left/hand_keypoints', _POSE_ARRAY, 'left_keypoints',
+          "The largest left hand's keypoints"),
+    Topic('left/wrist_pose', _POSE, 'left_wrist_pose', "The largest left hand's wrist pose"),
+    Topic('right/hand_joint_states', _JOINT_STATE, 'right_joint_state',
+          "The largest right hand's joint angles, with any hand policy"),
+    Topic('right/hand_keypoints', _POSE_ARRAY, 'right_keypoints',
+          "The largest right hand's keypoints"),
+    Topic('right/wrist_pose', _POSE, 'right_wrist_pose', "The largest right hand's wrist pose"),
+    Topic('hand_mesh', _MARKER, 'hand_marker',
+          'Hand meshes, TRIANGLE_LIST, camera frame: id 0 the chosen hand, id k the k-th other '
+          'hand; DELETE when absent', others='other_hand_markers'),
+    Topic('object_mesh', _MARKER, 'object_marker', 'Object meshes, id k the object of hand k',
+          others='other_object_markers'),
+    Topic('debug_image', 'sensor_msgs/msg/Image', 'debug_image',
+          'The image with the fitted hands drawn over it (publish_debug_image)'),
+)
+INPUT_TOPICS = (  # (name, msgtype, description): for the README table
+    ('image', 'sensor_msgs/msg/Image', 'rgb8, bgr8, rgba8, bgra8 or mono8 (image_topic)'),
+    ('camera_info', 'sensor_msgs/msg/CameraInfo', 'Intrinsics, optional (camera_info_topic)'),
+)
+DIAGNOSTICS = ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
+               'Frame counts and per-stage latency')
+
+
+def parameter(default, description: str, *, range: tuple | None = None,  # noqa: A002
+              choices: tuple = (), read_only: bool = True):
+    """A NodeSettings field: a ROS parameter with its descriptor's contents.
+
+    `range`: inclusive (low, high); `choices`: the accepted values; `read_only`: cannot change
+    once the node runs.
+    """
+    return field(default=default, metadata={'description': description, 'range': range,
+                                            'choices': choices, 'read_only': read_only})
+
+
+_PIPELINE = PipelineSettings()
+_PIXELS = (0.0, 100000.0)
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """The node's parameters: each field is a ROS parameter of the same name and default."""
+
+    image_topic: str = parameter(
+        'image', 'Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)')
+    camera_info_topic: str = parameter(
+        '', "Input CameraInfo topic; '' = <image topic's namespace>/camera_info, as "
+        "image_transport does; 'none' = use fx, fy, cx, cy. An unusable CameraInfo (k all "
+        'zeros, NaN, focal length <= 0) is ignored with a warning: the last good one stays')
+    qos: str = parameter(
+        'auto', "Input reliability: auto = as the image topic's publishers (reliable if all "
+        'are, best-effort until one is seen), reliable, or best_effort', choices=QOS_CHOICES)
+    hand: str = parameter(
+        _PIPELINE.hand, 'Which hands get an object: all (Marker id k = hand k; id 0 and the '
+        'joint states are the largest), or only the largest, the largest right or left',
+        choices=HAND_CHOICES, read_only=False)
+    max_hands: int = parameter(_PIPELINE.max_hands, 'Hands MediaPipe looks for per frame',
+                               range=(1, 4))
+    tracking: bool = parameter(
+        _PIPELINE.tracking, "MediaPipe's video mode: follow tracked hands between frames, "
+        'detect only while fewer than max_hands are tracked (frames in order)')
+    hand_length_m: float = parameter(
+        _PIPELINE.hand_length_m, "The operator's hand, wrist crease to middle fingertip, "
+        "metres, for every hand instead of MediaPipe's estimate; 0 = estimate",
+        range=(0.0, 0.4))
+    fx: float = parameter(
+        0.0, 'Focal length x, pixels, while no usable CameraInfo came; 0 = not given (one '
+        'given focal length serves both axes; none: the longer image side)', range=_PIXELS,
+        read_only=False)
+    fy: float = parameter(0.0, 'Focal length y, pixels (as fx)', range=_PIXELS,
+                          read_only=False)
+    cx: float = parameter(0.0, 'Principal point x, pixels (as fx); 0 = the image centre',
+                          range=_PIXELS, read_only=False)
+    cy: float = parameter(0.0, 'Principal point y, pixels (as fx); 0 = the image centre',
+                          range=_PIXELS, read_only=False)
+    checkpoint: str = parameter(
+        _PIPELINE.checkpoint, "Object model weights; '' = the shipped ones, 'none' = hands only")
+    mesh_resolution: int = parameter(
+        _PIPELINE.mesh_resolution, 'Finest marching-cubes grid of the object mesh, cells per side',
+        choices=MESH_RESOLUTIONS)
+    refine: bool = parameter(
+        _PIPELINE.refine, 'Refine the hand against the predicted object (a second object pass)')
+    refine_iterations: int = parameter(_PIPELINE.refine_iterations,
+                                       'Adam steps of the refinement', range=(1, 200))
+    publish_debug_image: bool = parameter(
+        True, 'Publish ~/debug_image (drawn only while something subscribes)', read_only=False)
+    max_image_pixels: int = parameter(
+        _PIPELINE.max_image_pixels, 'Larger images are skipped with a warning',
+        range=(1, 1 << 28))
+    diagnostics_period_s: float = parameter(
+        5.0, 'Seconds between summaries on /diagnostics and in the log', range=(0.5, 600.0))
+
+    def pipeline_settings(self) -> PipelineSettings:
+        """The pipeline's part of these settings."""
+        return PipelineSettings(**{item.name: getattr(self, item.name)
+                                   for item in fields(PipelineSettings)})
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One parameter as declared in NodeSettings."""
+
+    name: str
+    default: bool | int | float | str
+    description: str
+    range: tuple | None
+    choices: tuple
+    read_only: bool
+
+    @property
+    def type(self) -> type:
+        return type(self.default)
+
+
+PARAMETERS = tuple(ParameterSpec(item.name, item.default, **item.metadata)
+                   for item in fields(NodeSettings))
+PARAMETER_SPECS = {spec.name: spec for spec in PARAMETERS}
+
+
+def parameter_problem(name: str, value) -> str:
+    """Why `value` is not acceptable for parameter `name` ('' when it is, or not ours)."""
+    spec = PARAMETER_SPECS.get(name)
+    if spec is None:
+        return ''
+    if isinstance(value, float) and value != value:
+        return 'must be a number, got NaN'
+    if spec.choices and value not in spec.choices:
+        return f'must be one of {", ".join(map(str, spec.choices))}, got {value!r}'
+    if spec.range and not spec.range[0] <= value <= spec.range[1]:
+        return f'must be in [{spec.range[0]}, {spec.range[1]}], got {value}'
+    if name == 'image_topic' or (name == 'camera_info_topic' and value not in ('', 'none')):
+        from rclpy.validate_topic_name import validate_topic_name
+        try:
+            validate_topic_name(value)
+        except Exception as error:  # noqa: BLE001 (rclpy raises its own exception types)
+            return f'invalid topic name {value!r}: {error}'
+    if name == 'checkpoint':
+        try:
+            resolve_checkpoint(value)
+        except FileNotFoundError as error:
+            return str(error)
+    return ''
+
+
+def camera_info_topic_for(image_topic: str) -> str:
+    """The CameraInfo topic beside an image topic, as image_transport derives it.
+
+    '/cam/color/image_raw' -> '/cam/color/camera_info'; a transport's topic
+    ('/cam/image_raw/compressed') counts as its base topic.
+    """
+    base = image_topic[:-len('/compressed')] if image_topic.endswith('/compressed') else \
+        image_topic
+    return posixpath.join(posixpath.dirname(base), 'camera_info')
+
+
+def yaml_value(value) -> str:
+    """A parameter value as YAML text."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return "'" + value.replace("'", "''") + "'"
+    return repr(value)
+
+
+def _constraints(spec: ParameterSpec) -> str:
+    words = []
+    if spec.choices:
+        words.append(f'one of {", ".join(map(str, spec.choices))}')
+    if spec.range:
+        low, high = (f'{v:g}' if isinstance(v, float) else str(v) for v in spec.range)
+        words.append(f'{low} to {high}')
+    if not spec.read_only:
+        words.append('can change at runtime')
+    return '; '.join(words)
+
+
+def parameters_yaml() -> str:
+    """config/ihoi.yaml: every parameter with its default and description."""
+    lines = ['# Parameters of ihoi_node with their defaults. Generated from '
+             'ihoi_ros/interface.py:',
+             '#   python -m ihoi_ros.interface --yaml > config/ihoi.yaml',
+             '# Use: ihoi_node --ros-args --params-file config/ihoi.yaml',
+             f'{NODE_NAME}:', '  ros__parameters:']
+    for spec in PARAMETERS:
+        constraints = _constraints(spec)
+        text = spec.description + (f' ({constraints})' if constraints else '')
+        lines += textwrap.wrap(text, 99, initial_indent='    # ', subsequent_indent='    # ')
+        lines.append(f'    {spec.name}: {yaml_value(spec.default)}')
+    return '\n'.join(lines) + '\n'
+
+
+def _short_type(msgtype: str) -> str:
+    package, _, name = msgtype.split('/')
+    return f'{package}/{name}'
+
+
+def parameters_markdown() -> str:
+    """The README's parameter table."""
+    rows = ['| parameter | default | values | description |', '|---|---|---|---|']
+    for spec in PARAMETERS:
+        rows.append(f'| `{spec.name}` | `{yaml_value(spec.default)}` | {_constraints(spec)} | '
+                    f'{spec.description} |')
+    return '\n'.join(rows)
+
+
+def topics_markdown() -> str:
+    """The README's topic table: inputs, outputs (`~/` = under the node's name), diagnostics."""
+    rows = ['| topic | type | content |', '|---|---|---|']
+    for name, msgtype, description in INPUT_TOPICS:
+        rows.append(f'| `{name}` (in) | {_short_type(msgtype)} | {description} |')
+    for topic in OUTPUT_TOPICS:
+        rows.append(f'| `~/{topic.name}` | {_short_type(topic.msgtype)} | {topic.description} |')
+    rows.append('| `{}` | {} | {} |'.format(DIAGNOSTICS[0], _short_type(DIAGNOSTICS[1]),
+                                           DIAGNOSTICS[2]))
+    depths = sorted({topic.depth for topic in OUTPUT_TOPICS})
+    return '\n'.join(rows) + ('\n\nInputs: QoS as the parameter `qos`. Outputs: reliable, '
+                              f'volatile, depth {", ".join(map(str, depths))}.')
+
+
+README_TABLES = {'parameters': parameters_markdown, 'topics': topics_markdown}
+
+
+def readme_table_span(text: str, table: str) -> tuple[int, int] | None:
+    """(start, end) of the text between the README's marker lines of `table`, or None."""
+    match = re.search(f'<!-- {table}:begin -->\n(.*?)<!-- {table}:end -->', text, re.S)
+    return None if match is None else match.span(1)
+
+
+def with_readme_tables(text: str) -> str:
+    """`text` with every marked table replaced by the generated one."""
+    for table, generate in README_TABLES.items():
+        span = readme_table_span(text, table)
+        if span is not None:
+            text = text[:span[0]] + generate() + '\n' + text[span[1]:]
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog='python -m ihoi_ros.interface',
+                                     description=__doc__.split('\n\n')[0])
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument('--yaml', action='store_true', help='print config/ihoi.yaml')
+    group.add_argument('--markdown', choices=tuple(README_TABLES),
+                       help='print the README table of the parameters or of the topics')
+    group.add_argument('--readme', metavar='PATH',
+                       help='rewrite the tables between the marker lines of this README')
+    args = parser.parse_args(argv)
+    if args.yaml:
+        sys.stdout.write(parameters_yaml())
+    elif args.markdown:
+        print(README_TABLES[args.markdown]())
+    else:
+        with open(args.readme, encoding='utf-8') as file:
+            text = file.read()
+        new_text = with_readme_tables(text)
+        missing = [t for t in README_TABLES if readme_table_span(text, t) is None]
+        with open(args.readme, 'w', encoding='utf-8') as file:
+            file.write(new_text)
+        if missing:
+            print(f'{args.readme}: no markers for {", ".join(missing)} '
+                  f'(<!-- NAME:begin --> / <!-- NAME:end -->)', file=sys.stderr)
+            return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
