@@ -5,68 +5,71 @@ import argparse
 import json
 import re
 import sys
+from dataclasses import fields
 from pathlib import Path
 
-HAND_CHOICES = ('all', 'largest', 'right', 'left')  # as ihoi_core.pipeline (not imported: slow)
+from ihoi_core.object_loading import MESH_RESOLUTIONS
+from ihoi_core.settings import HAND_CHOICES, PipelineSettings
+
+_DEFAULTS = PipelineSettings()
 
 
-def _add_camera_args(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group('camera intrinsics (default: focal = longer image side)')
+def add_camera_args(parser: argparse.ArgumentParser) -> None:
+    """--fx, --fy, --cx, --cy: intrinsics for images without a CameraInfo."""
+    group = parser.add_argument_group(
+        'camera intrinsics (a single focal length serves both axes; none: focal length = the '
+        'longer image side, principal point = the image centre)')
     for name in ('fx', 'fy', 'cx', 'cy'):
         group.add_argument(f'--{name}', type=float, default=None, help=f'{name} in pixels')
 
 
-def _add_pipeline_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--hand', choices=HAND_CHOICES, default='all',
+def add_pipeline_args(parser: argparse.ArgumentParser) -> None:
+    """The PipelineSettings flags (but --max-hands and --tracking) and the camera flags."""
+    parser.add_argument('--hand', choices=HAND_CHOICES, default=_DEFAULTS.hand,
                         help='which hands get an object: all (each its own), or only the '
                              'largest, the largest right or the largest left')
-    parser.add_argument('--checkpoint', default='',
+    parser.add_argument('--checkpoint', default=_DEFAULTS.checkpoint,
                         help="object model weights: '' = shipped weights, 'none' = hands only")
     parser.add_argument('--refine', action='store_true',
                         help='test-time refinement of the hand against the object (slower)')
-    parser.add_argument('--mesh-resolution', type=int, default=64, choices=(16, 32, 64, 128),
+    parser.add_argument('--refine-iterations', type=int, default=_DEFAULTS.refine_iterations,
+                        help='iteration budget of the refinement (Adam steps)')
+    parser.add_argument('--mesh-resolution', type=int, default=_DEFAULTS.mesh_resolution,
+                        choices=MESH_RESOLUTIONS,
                         help='finest marching-cubes grid of the object mesh, cells per side')
-    parser.add_argument('--hand-length-m', type=float, default=None,
+    parser.add_argument('--hand-length-m', type=float, default=_DEFAULTS.hand_length_m,
                         help="the operator's hand length, wrist crease to middle fingertip, in "
                              "metres (the node's hand_length_m), instead of MediaPipe's size "
-                             'estimate; default: estimated from the image')
-    _add_camera_args(parser)
+                             'estimate; 0 (default) = estimated from the image')
+    add_camera_args(parser)
 
 
 def add_detector_args(parser: argparse.ArgumentParser) -> None:
     """--max-hands and --tracking, for frames in order (a bag, a repeated bench image)."""
-    parser.add_argument('--max-hands', type=int, default=2, choices=(1, 2, 3, 4),
+    parser.add_argument('--max-hands', type=int, default=_DEFAULTS.max_hands,
+                        choices=(1, 2, 3, 4),
                         help='hands MediaPipe looks for per frame (the node\'s max_hands)')
     parser.add_argument('--tracking', action='store_true',
                         help="MediaPipe's video mode, as the node's tracking parameter: hands "
                              'are followed from frame to frame (frames in order)')
 
 
-def _intrinsics(args, width: int, height: int):
+def pipeline_settings(args: argparse.Namespace) -> PipelineSettings:
+    """The PipelineSettings of parsed flags; the flags a command lacks keep their defaults."""
+    return PipelineSettings(**{item.name: getattr(args, item.name)
+                               for item in fields(PipelineSettings) if hasattr(args, item.name)})
+
+
+def intrinsics_for(args: argparse.Namespace, width: int, height: int):
+    """The CameraIntrinsics the camera flags give for a width x height image."""
     from ihoi_core.types import CameraIntrinsics
-    values = [args.fx, args.fy, args.cx, args.cy]
-    if all(v is None for v in values):
-        return None
-    default = CameraIntrinsics.default_for(width, height)
-    fx = args.fx if args.fx is not None else (args.fy or default.fx)
-    fy = args.fy if args.fy is not None else fx
-    cx = args.cx if args.cx is not None else default.cx
-    cy = args.cy if args.cy is not None else default.cy
-    return CameraIntrinsics(fx, fy, cx, cy, width, height)
+    return CameraIntrinsics.from_values(width, height, args.fx, args.fy, args.cx, args.cy)
 
 
-def build_pipeline(args):
-    """Pipeline from the common CLI flags; raises FileNotFoundError/ValueError with a message."""
-    from ihoi_core.hand_fit import HandFitConfig
-    from ihoi_core.mediapipe_hands import DetectorConfig
-    from ihoi_core.object_loading import load_object_model
-    from ihoi_core.pipeline import Pipeline, PipelineConfig
-    detector = DetectorConfig.for_frames(getattr(args, 'max_hands', 2),  # bench and bag only
-                                         getattr(args, 'tracking', False))
-    fit = HandFitConfig(hand_length_m=args.hand_length_m)
-    return Pipeline(PipelineConfig(hand=args.hand, refine=args.refine, detector=detector,
-                                   fit=fit),
-                    load_object_model(args.checkpoint, args.mesh_resolution))
+def build_pipeline(args: argparse.Namespace):
+    """Pipeline from the flags; raises FileNotFoundError/ValueError with a message."""
+    from ihoi_core.settings import build_pipeline as build
+    return build(pipeline_settings(args))
 
 
 def cmd_reconstruct(args) -> int:
@@ -83,7 +86,7 @@ def cmd_reconstruct(args) -> int:
             out = out_root / f'{index:04d}_{Path(name).stem}'
         try:
             image = read_image_rgb(name)
-            result = pipeline(image, _intrinsics(args, image.shape[1], image.shape[0]))
+            result = pipeline(image, intrinsics_for(args, image.shape[1], image.shape[0]))
         except (InputError, OSError) as err:
             print(f'{name}: skipped: {err}', file=sys.stderr)
             failures += 1
@@ -119,20 +122,21 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def make_parser() -> argparse.ArgumentParser:
+def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
+    """The `ihoi` parser; each of `extra` is called with the subcommands to add its own."""
     parser = argparse.ArgumentParser(prog='ihoi', description=__doc__)
     sub = parser.add_subparsers(dest='command', required=True)
     p = sub.add_parser('reconstruct', help='hand and object from images -> PLY, overlay, JSON')
     p.add_argument('images', nargs='+', help='image files (jpg, png, ...)')
     p.add_argument('-o', '--output', required=True, help='output folder (one subfolder per image)')
-    _add_pipeline_args(p)
+    add_pipeline_args(p)
     p.set_defaults(func=cmd_reconstruct)
     p = sub.add_parser('bench', help='per-stage latency on the embedded sample image')
     p.add_argument('--image', default='', help='image to time instead of the embedded sample')
     p.add_argument('--repeats', type=int, default=30, help='timed runs after 3 warm-up runs')
     p.add_argument('--json', default='', help='also write the figures to this JSON file')
     add_detector_args(p)
-    _add_pipeline_args(p)
+    add_pipeline_args(p)
     p.set_defaults(func=cmd_bench)
     from ihoi_core.data import cli as data_cli  # data generate / preview / bench
     from ihoi_core.evaluation import cli as evaluation_cli  # eval, eval-refine(-truth), -ceiling
@@ -140,6 +144,8 @@ def make_parser() -> argparse.ArgumentParser:
     data_cli.register(sub)
     training_cli.register(sub)
     evaluation_cli.register(sub)
+    for register in extra:
+        register(sub)
     return parser
 
 

@@ -18,7 +18,6 @@ and counts it. Re-running never resumes or appends: an existing output is refuse
 from __future__ import annotations
 
 import json
-import posixpath
 import shutil
 import statistics
 import sys
@@ -26,27 +25,13 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from ihoi_core.types import InputError
+from ihoi_core.types import CameraIntrinsics, InputError
 from ihoi_ros.bag_io import STORAGES, BagError, BagMessage, BagReader, BagWriter, storage_of
+from ihoi_ros.interface import OUTPUT_TOPICS, camera_info_topic_for
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 COMPRESSED_TYPE = 'sensor_msgs/msg/CompressedImage'
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
-# (ResultMessages field, topic under the node's name, type): what IhoiNode publishes per frame.
-OUTPUT_TOPICS = (
-    ('joint_state', 'hand_joint_states', 'sensor_msgs/msg/JointState'),
-    ('keypoints', 'hand_keypoints', 'geometry_msgs/msg/PoseArray'),
-    ('wrist_pose', 'wrist_pose', 'geometry_msgs/msg/PoseStamped'),
-    ('hand_marker', 'hand_mesh', 'visualization_msgs/msg/Marker'),
-    ('object_marker', 'object_mesh', 'visualization_msgs/msg/Marker'),
-    ('debug_image', 'debug_image', 'sensor_msgs/msg/Image'),
-    ('left_joint_state', 'left/hand_joint_states', 'sensor_msgs/msg/JointState'),
-    ('left_keypoints', 'left/hand_keypoints', 'geometry_msgs/msg/PoseArray'),
-    ('left_wrist_pose', 'left/wrist_pose', 'geometry_msgs/msg/PoseStamped'),
-    ('right_joint_state', 'right/hand_joint_states', 'sensor_msgs/msg/JointState'),
-    ('right_keypoints', 'right/hand_keypoints', 'geometry_msgs/msg/PoseArray'),
-    ('right_wrist_pose', 'right/wrist_pose', 'geometry_msgs/msg/PoseStamped'),
-)
 MESH_FORMATS = ('ply', 'glb')
 RUN_MARKER = 'run.json'  # written first into an export folder: marks it as this tool's
 _BAG_FILE_SUFFIXES = ('.db3', '.mcap', '.db3-journal', '.db3-wal', '.db3-shm', '.yaml', '.tmp')
@@ -187,9 +172,7 @@ def choose_topics(topics: dict, image_topic: str, camera_info_topic: str | None
             raise ValueError(f'camera info topic {camera_info_topic} is not a CameraInfo topic '
                              f'of the bag; CameraInfo topics: {", ".join(infos) or "none"}')
         return image_topic, camera_info_topic
-    base = image_topic[:-len('/compressed')] if image_topic.endswith('/compressed') else \
-        image_topic
-    sibling = posixpath.join(posixpath.dirname(base), 'camera_info')  # /cam/image -> /cam/...
+    sibling = camera_info_topic_for(image_topic)
     if sibling in infos:
         return image_topic, sibling
     return image_topic, infos[0] if len(infos) == 1 else ''
@@ -265,7 +248,8 @@ class _FrameProcessor:
         self._classes = {IMAGE_TYPE: Image, COMPRESSED_TYPE: CompressedImage,
                          CAMERA_INFO_TYPE: CameraInfo}
         self.pipeline, self.config = pipeline, config
-        self._camera_info = None
+        self.camera_intrinsics = None  # of the last usable CameraInfo
+        self.camera_info_problems: list[str] = []  # each kind of unusable CameraInfo, once
         self.max_pixels = getattr(getattr(pipeline, 'config', None), 'max_image_pixels',
                                   None)
 
@@ -279,28 +263,29 @@ class _FrameProcessor:
                            f'{message.topic.msgtype}: {error}') from None
 
     def camera_info(self, message: BagMessage) -> None:
-        self._camera_info = self.deserialize(message)
+        """Keep the intrinsics of a usable CameraInfo; an unusable one is noted and ignored."""
+        from ihoi_ros.image_conversion import camera_info_to_intrinsics
+        try:
+            self.camera_intrinsics = camera_info_to_intrinsics(self.deserialize(message))
+        except InputError as error:
+            if str(error) not in self.camera_info_problems:
+                self.camera_info_problems.append(str(error))
 
     def run(self, msg, msgtype: str):
         """(image_rgb, PipelineResult) for a deserialized image; InputError for a bad frame."""
         from ihoi_ros.compressed_image import compressed_image_to_rgb
-        from ihoi_ros.image_conversion import (DEFAULT_MAX_IMAGE_PIXELS,
-                                               camera_info_to_intrinsics, fallback_intrinsics,
-                                               image_to_rgb)
+        from ihoi_ros.image_conversion import DEFAULT_MAX_IMAGE_PIXELS, image_to_rgb
         max_pixels = self.max_pixels or DEFAULT_MAX_IMAGE_PIXELS
         if msgtype == COMPRESSED_TYPE:
             image_rgb = compressed_image_to_rgb(msg, max_pixels)
         else:
             image_rgb = image_to_rgb(msg, max_pixels)
         height, width = image_rgb.shape[:2]
-        config = self.config
-        if self._camera_info is not None:  # the latest CameraInfo before this image, as live
-            intrinsics = camera_info_to_intrinsics(self._camera_info)
-        elif any((config.fx, config.fy, config.cx, config.cy)):
-            intrinsics = fallback_intrinsics(width, height, config.fx, config.fy, config.cx,
-                                             config.cy)
-        else:
-            intrinsics = None
+        intrinsics = self.camera_intrinsics  # the last usable CameraInfo before it, as live
+        if intrinsics is None:
+            config = self.config
+            intrinsics = CameraIntrinsics.from_values(width, height, config.fx, config.fy,
+                                                      config.cx, config.cy)
         return image_rgb, self.pipeline(image_rgb, intrinsics)
 
 
@@ -371,17 +356,17 @@ class _Run:
                  writer: BagWriter):
         self.config, self.summary, self.writer = config, summary, writer
         self.processor = _FrameProcessor(pipeline, config)
-        self.out_topics = [(name, f'/{config.node_name}/{suffix}', msgtype)
-                           for name, suffix, msgtype in OUTPUT_TOPICS
-                           if name != 'debug_image' or config.debug_image]
+        self.out_topics = [(topic, f'/{config.node_name}/{topic.name}')  # as the node's
+                           for topic in OUTPUT_TOPICS
+                           if topic.name != 'debug_image' or config.debug_image]
         self.exporter = None
         self._uncopyable = set()
         self._marker_ids = 1  # Marker ids the last frame used (see result_messages)
         self._problems_seen: set[str] = set()
 
     def start(self, export_root: Path | None) -> None:
-        for _, topic, msgtype in self.out_topics:
-            self.writer.add_topic(topic, msgtype)
+        for topic, name in self.out_topics:
+            self.writer.add_topic(name, topic.msgtype)
         if export_root is not None:
             config = self.config
             self.exporter = _FrameExporter(export_root, config.mesh_format, {
@@ -461,20 +446,17 @@ class _Run:
 
     def _write_results(self, messages, timestamp_ns: int) -> None:
         from rclpy.serialization import serialize_message
-        node = self.config.node_name
-        for suffix, markers in (('hand_mesh', messages.other_hand_markers),
-                                ('object_mesh', messages.other_object_markers)):
-            for marker in markers:  # before id 0, as the node publishes them
-                self.writer.write(f'/{node}/{suffix}', timestamp_ns, marker)
-        for field_name, topic, _ in self.out_topics:
-            value = getattr(messages, field_name)
-            if value is not None:
-                data = value if isinstance(value, bytes) else serialize_message(value)
-                self.writer.write(topic, timestamp_ns, data)
+        for topic, name in self.out_topics:
+            for message in topic.messages_in(messages):  # in the node's publishing order
+                data = message if isinstance(message, bytes) else serialize_message(message)
+                self.writer.write(name, timestamp_ns, data)
 
     def finish(self) -> None:
         """Close the bag (metadata with the run's status) and write the export's summary."""
         summary = self.summary
+        summary.notes += [f'CameraInfo ignored: {problem} (frames used the last usable one, else '
+                          '--fx/--fy/--cx/--cy or the default intrinsics)'
+                          for problem in self.processor.camera_info_problems]
         self.writer.close({'ihoi.tool': 'ihoi bag', 'ihoi.input': str(self.config.input),
                            'ihoi.status': summary.status, 'ihoi.error': summary.error,
                            'ihoi.frames': str(summary.frames),

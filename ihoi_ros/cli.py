@@ -9,7 +9,7 @@ import argparse
 import signal
 import sys
 
-from ihoi_core.cli import _add_pipeline_args, add_detector_args, build_pipeline, make_parser
+from ihoi_core.cli import add_detector_args, add_pipeline_args, build_pipeline, make_parser
 from ihoi_ros.bag_io import BagError  # no rclpy or rosbags import at module level
 
 
@@ -41,7 +41,7 @@ def _add_bag_parser(sub) -> None:
     p.add_argument('--overwrite', action='store_true',
                    help='delete an earlier output (and --export folder) first')
     add_detector_args(p)
-    _add_pipeline_args(p)
+    add_pipeline_args(p)
     p.set_defaults(func=cmd_bag)
 
 
@@ -100,11 +100,7 @@ def register(subparsers) -> None:
 
 def full_parser() -> argparse.ArgumentParser:
     """The core parser with `bag` and `play` added."""
-    parser = make_parser()
-    # argparse has no public accessor for a parser's subcommands: find the action.
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    register(sub)
-    return parser
+    return make_parser(extra=(register,))
 
 
 def main(argv: list[str] | None = None) -> int:

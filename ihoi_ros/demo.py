@@ -27,10 +27,10 @@ import cv2
 import numpy as np
 
 from ihoi_ros.bag_io import BagError, BagReader, BagWriter
-from ihoi_ros.bag_process import COMPRESSED_TYPE, OUTPUT_TOPICS, choose_topics
+from ihoi_ros.bag_process import COMPRESSED_TYPE, choose_topics
+from ihoi_ros.interface import NODE_NAME, OUTPUT_TOPICS
 from ihoi_ros.make_demo_sequence import DEMO_SEQUENCE, SequenceConfig, camera_path
 
-NODE_NAME = 'ihoi_node'
 OUTPUT_ENTRIES = ('bag', 'frames', 'summary.json', 'contact_sheet.png', 'input.mcap')
 _MARKER_DELETE = 2
 
@@ -71,7 +71,7 @@ class Recorder:
         self.node = rclpy.create_node('ihoi_demo_recorder', context=context)
         self._lock = threading.Condition()
         self._by_stamp: dict[tuple[int, int], dict[str, list[bytes]]] = {}  # in arrival order
-        self.topics = {f'/{node_name}/{suffix}': msgtype for _, suffix, msgtype in OUTPUT_TOPICS}
+        self.topics = {f'/{node_name}/{topic.name}': topic.msgtype for topic in OUTPUT_TOPICS}
         self.subscriptions = [
             self.node.create_subscription(message_class(msgtype), topic,
                                           lambda data, topic=topic: self._on_message(topic, data),
@@ -180,8 +180,8 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
     try:
         node = IhoiNode(context=context, parameter_overrides=[
             Parameter('image_topic', value=node_image_topic),
-            Parameter('camera_info_topic', value=info_topic),
-            Parameter('reliable_qos', value=True),
+            Parameter('camera_info_topic', value=info_topic or 'none'),
+            Parameter('qos', value='reliable'),
             Parameter('checkpoint', value=checkpoint)])
         recorder = Recorder(context)
         player_node = rclpy.create_node('ihoi_demo_player', context=context)

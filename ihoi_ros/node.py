@@ -3,6 +3,7 @@
 Wiring only. The image callback puts the message into a size-1 queue that drops the oldest; one
 worker thread converts it (image_conversion.py), runs the pipeline (ihoi_core), builds the
 messages (result_messages.py) and publishes them, each stamped with the input image's header.
+Topics and parameters are declared in interface.py.
 """
 from __future__ import annotations
 
@@ -10,128 +11,45 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass, fields, replace
+from dataclasses import replace
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.validate_topic_name import validate_topic_name
-from sensor_msgs.msg import CameraInfo, Image, JointState
-from visualization_msgs.msg import Marker
+from sensor_msgs.msg import CameraInfo, Image
 
-from ihoi_core.object_loading import MESH_RESOLUTIONS, load_object_model, resolve_checkpoint
 from ihoi_core.overlay import draw_overlay
-from ihoi_core.pipeline import HAND_CHOICES
-from ihoi_core.refine import RefineConfig
-from ihoi_core.types import InputError
-from ihoi_ros.image_conversion import (DEFAULT_MAX_IMAGE_PIXELS, camera_info_to_intrinsics,
-                                       fallback_intrinsics, image_to_rgb)
-from ihoi_ros.result_messages import SIDES, ResultMessages, result_messages
+from ihoi_core.settings import build_pipeline
+from ihoi_core.types import CameraIntrinsics, InputError
+from ihoi_ros.bag_play import message_class
+from ihoi_ros.image_conversion import camera_info_to_intrinsics, image_to_rgb
+from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETER_SPECS, PARAMETERS, NodeSettings,
+                                ParameterSpec, camera_info_topic_for, parameter_problem)
+from ihoi_ros.result_messages import ResultMessages, result_messages
 from ihoi_ros.worker import LatestFrameQueue, StageStats, ThrottledWarnings, window_summary
 
 SHUTDOWN_TIMEOUT_S = 2.0  # the worker is joined within this on destroy_node()
-# Per side (~/left/..., ~/right/...): (ResultMessages field after '<side>_', topic, type)
-SIDE_TOPICS = (('joint_state', 'hand_joint_states', JointState),
-               ('keypoints', 'hand_keypoints', PoseArray),
-               ('wrist_pose', 'wrist_pose', PoseStamped))
+QOS_CHECK_PERIOD_S = 0.5  # qos auto: how often the image topic's publishers are looked up
+RELIABLE_INPUT_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 
 
-@dataclass(frozen=True)
-class NodeSettings:
-    """The node's parameters; each field is a ROS parameter of the same name and default."""
-
-    image_topic: str = 'image'  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
-    camera_info_topic: str = 'camera_info'  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy
-    hand: str = 'all'  # which hands get an object: all, largest, right or left
-    max_hands: int = 2  # hands MediaPipe looks for per frame
-    tracking: bool = False  # MediaPipe's video mode: follow tracked hands, detect only when lost
-    hand_length_m: float = 0.0  # the operator's hand length, wrist to middle fingertip; 0 = guess
-    fx: float = 0.0  # fallback intrinsics (pixels) until a CameraInfo arrives; 0 = default
-    fy: float = 0.0
-    cx: float = 0.0
-    cy: float = 0.0
-    checkpoint: str = ''  # object model weights; '' = the shipped ones (if any), 'none' = hands
-    mesh_resolution: int = 64  # marching-cubes grid of the object mesh, cells per side
-    refine: bool = False  # test-time refinement of the hand against the object (costs time)
-    refine_iterations: int = RefineConfig().iterations  # its iteration budget (Adam steps)
-    publish_debug_image: bool = True  # publish ~/debug_image (the overlay)
-    reliable_qos: bool = False  # reliable subscriptions (bag replay) instead of sensor-data QoS
-    max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # larger images are skipped with a warning
-    diagnostics_period_s: float = 5.0  # how often /diagnostics and the log get a summary
-
-
-_DEFAULT_NOTE = ('0 = default: focal length = the longer image side, principal point = the '
-                 'image centre')
-_FOCAL_RANGE = FloatingPointRange(from_value=0.0, to_value=100000.0)
-DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change cannot take effect
-    'image_topic': ParameterDescriptor(
-        description='Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)',
-        read_only=True),
-    'camera_info_topic': ParameterDescriptor(
-        description="Input sensor_msgs/CameraInfo topic; '' = use the fx, fy, cx, cy parameters",
-        read_only=True),
-    'hand': ParameterDescriptor(
-        description='Which hands get an object: all (each its own: Marker id k is hand k and '
-                    'its object; id 0 and the joint states, keypoints and wrist pose are the '
-                    'largest hand), or only the largest, the largest right or the largest left',
-        additional_constraints=f'one of {", ".join(HAND_CHOICES)}'),
-    'max_hands': ParameterDescriptor(
-        description='Hands MediaPipe looks for per frame (1 for a single operator: with '
-                    'tracking, that halves the detection time)', read_only=True,
-        integer_range=[IntegerRange(from_value=1, to_value=4)]),
-    'tracking': ParameterDescriptor(
-        description="MediaPipe's video mode: tracked hands are followed from frame to frame and "
-                    'the palm detector runs only while fewer than max_hands are tracked. For '
-                    'camera streams and bag replay in order; off = detect on every frame',
-        read_only=True),
-    'hand_length_m': ParameterDescriptor(
-        description="The operator's hand length in metres, wrist crease to middle fingertip "
-                    "(every hand gets it), instead of MediaPipe's size estimate (off by 16% on "
-                    'our renders); the object network then sees the right hand size. 0 = '
-                    'estimate the size from the image', read_only=True,
-        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.4)]),
-    'fx': ParameterDescriptor(description=f'Fallback focal length x, pixels; {_DEFAULT_NOTE}',
-                              floating_point_range=[_FOCAL_RANGE]),
-    'fy': ParameterDescriptor(description=f'Fallback focal length y, pixels; {_DEFAULT_NOTE}',
-                              floating_point_range=[_FOCAL_RANGE]),
-    'cx': ParameterDescriptor(description=f'Fallback principal point x, pixels; {_DEFAULT_NOTE}',
-                              floating_point_range=[_FOCAL_RANGE]),
-    'cy': ParameterDescriptor(description=f'Fallback principal point y, pixels; {_DEFAULT_NOTE}',
-                              floating_point_range=[_FOCAL_RANGE]),
-    'checkpoint': ParameterDescriptor(
-        description="Object model weights file; '' = the shipped weights if the package has "
-                    "them, 'none' = hands only",
-        read_only=True),
-    'mesh_resolution': ParameterDescriptor(
-        description='Finest marching-cubes grid of the object mesh, cells per side of the '
-                    f'24 cm box: one of {", ".join(map(str, MESH_RESOLUTIONS))}', read_only=True,
-        integer_range=[IntegerRange(from_value=16, to_value=128)]),
-    'refine': ParameterDescriptor(
-        description='Test-time refinement of the hand against the predicted object (paper Sec. '
-                    '3.4); adds a second object pass per frame', read_only=True),
-    'refine_iterations': ParameterDescriptor(
-        description='Iteration budget of the refinement (Adam steps); more costs about 7 ms '
-                    'each', read_only=True,
-        integer_range=[IntegerRange(from_value=1, to_value=200)]),
-    'publish_debug_image': ParameterDescriptor(
-        description='Publish ~/debug_image, the image with the fitted hand drawn over it '
-                    '(drawn only while something subscribes)'),
-    'reliable_qos': ParameterDescriptor(
-        description='Reliable input subscriptions (bag replay) instead of sensor-data QoS',
-        read_only=True),
-    'max_image_pixels': ParameterDescriptor(
-        description='Images with more pixels are skipped with a warning', read_only=True,
-        integer_range=[IntegerRange(from_value=1, to_value=1 << 28)]),
-    'diagnostics_period_s': ParameterDescriptor(
-        description='Seconds between summaries on /diagnostics and in the log', read_only=True,
-        floating_point_range=[FloatingPointRange(from_value=0.5, to_value=600.0)]),
-}
+def parameter_descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """The ROS descriptor of a parameter declared in interface.NodeSettings."""
+    descriptor = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.choices:
+        descriptor.additional_constraints = f'one of {", ".join(map(str, spec.choices))}'
+    if spec.range and spec.type is int:
+        descriptor.integer_range = [IntegerRange(from_value=spec.range[0],
+                                                 to_value=spec.range[1])]
+    elif spec.range:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=spec.range[0],
+                                                              to_value=spec.range[1])]
+    return descriptor
 
 
 class StartupError(RuntimeError):
@@ -149,47 +67,67 @@ class IhoiNode(Node):
         super().__init__(node_name, **node_kwargs)
         self.add_on_set_parameters_callback(self._validate_parameters)
         try:
-            for item in fields(NodeSettings):
-                self.declare_parameter(item.name, item.default, DESCRIPTORS[item.name])
+            for spec in PARAMETERS:
+                self.declare_parameter(spec.name, spec.default, parameter_descriptor(spec))
         except (ParameterException, ValueError, TypeError) as error:
             raise StartupError(f'invalid parameter: {error}') from None
-        self.settings = NodeSettings(**{item.name: self.get_parameter(item.name).value
-                                        for item in fields(NodeSettings)})
+        self.settings = NodeSettings(**{spec.name: self.get_parameter(spec.name).value
+                                        for spec in PARAMETERS})
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._owns_pipeline = pipeline is None
-        self.pipeline = build_pipeline(self.settings) if pipeline is None else pipeline
+        self.pipeline = start_pipeline(self.settings) if pipeline is None else pipeline
         self.stats = StageStats()
         self._queue = LatestFrameQueue()
         self._warnings = ThrottledWarnings(period_s=5.0)
-        self._camera_info = None  # the latest CameraInfo message, converted per frame
+        self._camera_intrinsics = None  # of the last usable CameraInfo
         self._marker_ids = 1  # Marker ids the last frame used (a later frame deletes the rest)
         self._closing = False
-        qos = QoSProfile(depth=5)
-        self._joint_state_pub = self.create_publisher(JointState, '~/hand_joint_states', qos)
-        self._keypoints_pub = self.create_publisher(PoseArray, '~/hand_keypoints', qos)
-        self._wrist_pub = self.create_publisher(PoseStamped, '~/wrist_pose', qos)
-        self._hand_mesh_pub = self.create_publisher(Marker, '~/hand_mesh', qos)
-        self._object_mesh_pub = self.create_publisher(Marker, '~/object_mesh', qos)
-        self._debug_image_pub = self.create_publisher(Image, '~/debug_image', qos)
-        self._side_pubs = []  # (ResultMessages field, publisher): the largest hand of each side
-        for side in SIDES:
-            for field_name, topic, msg_type in SIDE_TOPICS:
-                self._side_pubs.append((f'{side}_{field_name}', self.create_publisher(
-                    msg_type, f'~/{side}/{topic}', qos)))
+        self._publishers_by_topic = {  # interface.OUTPUT_TOPICS' name: publisher
+            topic.name: self.create_publisher(message_class(topic.msgtype), f'~/{topic.name}',
+                                              QoSProfile(depth=topic.depth))
+            for topic in OUTPUT_TOPICS}
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        input_qos = qos_profile_sensor_data
-        if self.settings.reliable_qos:
-            input_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
-        image_sub = self.create_subscription(Image, self.settings.image_topic, self._on_image,
-                                             input_qos)
-        if self.settings.camera_info_topic:
-            self.create_subscription(CameraInfo, self.settings.camera_info_topic,
-                                     self._on_camera_info, input_qos)
+        self._image_sub = self._subscribe_image(self.settings.qos == 'reliable')
+        self._qos_timer = None
+        if self.settings.qos == 'auto':
+            self._qos_timer = self.create_timer(QOS_CHECK_PERIOD_S, self._match_image_publishers)
+        self.camera_info_topic = self.settings.camera_info_topic or camera_info_topic_for(
+            self._image_sub.topic_name)
+        if self.camera_info_topic != 'none':
+            camera_info_qos = (RELIABLE_INPUT_QOS if self.settings.qos == 'reliable'
+                               else qos_profile_sensor_data)  # best-effort takes any publisher
+            self.create_subscription(CameraInfo, self.camera_info_topic, self._on_camera_info,
+                                     camera_info_qos)
         self.create_timer(self.settings.diagnostics_period_s, self._report)
         self._worker = threading.Thread(target=self._work, name='ihoi_worker', daemon=True)
         self._worker.start()
-        self.get_logger().info(f'listening on {image_sub.topic_name}, publishing on '
+        self.get_logger().info(f'listening on {self._image_sub.topic_name}, publishing on '
                                f'{self.get_fully_qualified_name()}/*')
+
+    def _subscribe_image(self, reliable: bool):
+        qos = RELIABLE_INPUT_QOS if reliable else qos_profile_sensor_data
+        return self.create_subscription(Image, self.settings.image_topic, self._on_image, qos)
+
+    def _match_image_publishers(self) -> None:
+        """qos auto: once the image topic has publishers, subscribe reliably if all of them are.
+
+        A best-effort subscription matches reliable publishers too; a reliable one gets large
+        frames from a reliable publisher, which retransmits the fragments that were lost.
+        """
+        publishers = self.get_publishers_info_by_topic(self._image_sub.topic_name)
+        if not publishers:
+            return
+        self._qos_timer.cancel()  # decided once, as rosbag2 does
+        if all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers):
+            self.destroy_subscription(self._image_sub)
+            self._image_sub = self._subscribe_image(reliable=True)
+            self.get_logger().info(f'{self._image_sub.topic_name} has reliable publishers: '
+                                   'subscribed reliably')
+
+    @property
+    def image_reliability(self) -> ReliabilityPolicy:
+        """The reliability of the image subscription now."""
+        return self._image_sub.qos_profile.reliability
 
     def _on_image(self, msg: Image) -> None:
         self.stats.count('received')
@@ -197,7 +135,12 @@ class IhoiNode(Node):
             self.stats.count('dropped')
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        self._camera_info = msg
+        try:
+            self._camera_intrinsics = camera_info_to_intrinsics(msg)
+        except InputError as error:
+            using = ('the last good CameraInfo' if self._camera_intrinsics is not None else
+                     'the fx, fy, cx, cy parameters or the default intrinsics')
+            self._warn(f'{error}: ignored, frames use {using}')
 
     def _work(self) -> None:
         while not self._queue.closed:
@@ -226,7 +169,8 @@ class IhoiNode(Node):
             return
         publish_start_s = time.perf_counter()
         overlay = None
-        if settings.publish_debug_image and self._debug_image_pub.get_subscription_count():
+        debug_image_pub = self._publishers_by_topic['debug_image']
+        if settings.publish_debug_image and debug_image_pub.get_subscription_count():
             overlay = draw_overlay(image_rgb, result)  # ~20 ms at 720p: only when watched
         messages = result_messages(msg.header, result, overlay, self._marker_ids)
         for problem in [*result.problems, *messages.problems]:
@@ -243,34 +187,17 @@ class IhoiNode(Node):
         self.stats.count('objects', messages.object_meshes)
 
     def _publish(self, messages: ResultMessages) -> None:
-        for name, publisher in self._side_pubs:
-            if (message := getattr(messages, name)) is not None:
-                publisher.publish(message)
-        for marker in messages.other_hand_markers:  # before id 0: see ResultMessages
-            self._hand_mesh_pub.publish(marker)
-        for marker in messages.other_object_markers:
-            self._object_mesh_pub.publish(marker)
-        for publisher, message in ((self._joint_state_pub, messages.joint_state),
-                                   (self._keypoints_pub, messages.keypoints),
-                                   (self._wrist_pub, messages.wrist_pose),
-                                   (self._hand_mesh_pub, messages.hand_marker),
-                                   (self._object_mesh_pub, messages.object_marker),
-                                   (self._debug_image_pub, messages.debug_image)):
-            if message is not None:
+        for topic in OUTPUT_TOPICS:
+            publisher = self._publishers_by_topic[topic.name]
+            for message in topic.messages_in(messages):
                 publisher.publish(message)
 
-    def _intrinsics(self, settings: NodeSettings, width: int, height: int):
-        """The latest CameraInfo's intrinsics, else the parameters', else None (default)."""
-        if self._camera_info is not None:
-            try:
-                return camera_info_to_intrinsics(self._camera_info)
-            except InputError as error:
-                raise InputError(f"{error} (set camera_info_topic to '' to use the fx, fy, cx, "
-                                 'cy parameters instead)') from None
-        if any((settings.fx, settings.fy, settings.cx, settings.cy)):
-            return fallback_intrinsics(width, height, settings.fx, settings.fy, settings.cx,
-                                       settings.cy)
-        return None
+    def _intrinsics(self, settings: NodeSettings, width: int, height: int) -> CameraIntrinsics:
+        """The last usable CameraInfo's intrinsics, else the parameters' (0 = default)."""
+        if self._camera_intrinsics is not None:
+            return self._camera_intrinsics
+        return CameraIntrinsics.from_values(width, height, settings.fx, settings.fy,
+                                            settings.cx, settings.cy)
 
     def _warn(self, message: str) -> None:
         text = self._warnings.filter(message)
@@ -307,7 +234,7 @@ class IhoiNode(Node):
         return pipeline is None or hasattr(getattr(pipeline, 'config', None), 'hand')
 
     def _apply_parameters(self, parameters) -> None:
-        changes = {p.name: p.value for p in parameters if p.name in DESCRIPTORS}
+        changes = {p.name: p.value for p in parameters if p.name in PARAMETER_SPECS}
         self.settings = replace(self.settings, **changes)
         if 'hand' in changes and self.pipeline.config.hand != changes['hand']:
             self.pipeline.config = replace(self.pipeline.config, hand=changes['hand'])
@@ -329,51 +256,11 @@ class IhoiNode(Node):
         return self._worker.is_alive()
 
 
-def parameter_problem(name: str, value) -> str:
-    """Why `value` is not acceptable for parameter `name` ('' when it is).
-
-    Types and ranges are checked by rclpy from the descriptors; this checks the meaning.
-    """
-    if name == 'image_topic' or (name == 'camera_info_topic' and value != ''):
-        try:
-            validate_topic_name(value)
-        except Exception as error:  # noqa: BLE001 (rclpy raises its own exception types)
-            return f'invalid topic name {value!r}: {error}'
-    if name == 'hand' and value not in HAND_CHOICES:
-        return f'must be one of {", ".join(HAND_CHOICES)}, got {value!r}'
-    if name in ('fx', 'fy', 'cx', 'cy', 'diagnostics_period_s') and value != value:
-        return 'must be a number, got NaN'
-    if name == 'mesh_resolution' and value not in MESH_RESOLUTIONS:
-        return f'must be one of {", ".join(map(str, MESH_RESOLUTIONS))}, got {value}'
-    if name == 'checkpoint':
-        try:
-            resolve_checkpoint(value)
-        except FileNotFoundError as error:
-            return str(error)
-    return ''
-
-
-def build_pipeline(settings: NodeSettings):
+def start_pipeline(settings: NodeSettings):
     """ihoi_core's Pipeline for these settings; StartupError (one line) when it cannot be built."""
-    from ihoi_core.hand_fit import HandFitConfig
-    from ihoi_core.mediapipe_hands import DetectorConfig
-    from ihoi_core.pipeline import Pipeline, PipelineConfig
     try:
-        object_model = load_object_model(settings.checkpoint, settings.mesh_resolution)
-    except (OSError, ValueError, RuntimeError) as error:  # missing, corrupt, incompatible
-        raise StartupError(f'cannot load the object model checkpoint: {error}') from None
-    except Exception as error:  # noqa: BLE001 (anything else is still one line, not a traceback)
-        raise StartupError(f'cannot load the object model checkpoint {settings.checkpoint!r}: '
-                           f'{type(error).__name__}: {error}') from None
-    config = PipelineConfig(hand=settings.hand, max_image_pixels=settings.max_image_pixels,
-                            detector=DetectorConfig.for_frames(settings.max_hands,
-                                                               settings.tracking),
-                            fit=HandFitConfig(hand_length_m=settings.hand_length_m or None),
-                            refine=settings.refine,
-                            refinement=RefineConfig(iterations=settings.refine_iterations))
-    try:
-        return Pipeline(config, object_model)
-    except Exception as error:  # noqa: BLE001 (e.g. MediaPipe missing: one line at start-up)
+        return build_pipeline(settings.pipeline_settings())
+    except Exception as error:  # noqa: BLE001 (missing weights, MediaPipe: one line, no traceback)
         raise StartupError(f'cannot start the pipeline: {type(error).__name__}: {error}') from None
 
 

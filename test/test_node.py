@@ -3,6 +3,7 @@
 Each test gets its own rclpy Context on a ROS_DOMAIN_ID derived from the pid, so parallel test
 runs do not hear each other. Timeouts are generous: the machine has 2 shared cores.
 """
+import math
 import os
 import signal
 import subprocess
@@ -19,13 +20,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from visualization_msgs.msg import Marker
 
 from ihoi_core.hand_model import ARTICULATION_NAMES
 from ihoi_core.types import CameraIntrinsics, HandObject, HandResult, PipelineResult
-from ihoi_ros.node import IhoiNode, NodeSettings, StartupError
+from ihoi_ros.interface import NodeSettings
+from ihoi_ros.node import IhoiNode, StartupError, start_pipeline
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_IMAGE = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
@@ -85,7 +87,8 @@ class FakePipeline:
 class Probe:
     """A test node: publishes images and camera info, records everything the node publishes."""
 
-    def __init__(self, context, node_name='ihoi_node'):
+    def __init__(self, context, node_name='ihoi_node', image_qos=None, image_topic='image',
+                 info_topic='camera_info'):
         self.node = rclpy.create_node('probe', context=context)
         self.received = {key: [] for key in OUTPUTS}
         self.received['diagnostics'] = []
@@ -96,8 +99,8 @@ class Probe:
                 msg_type, f'/{node_name}/{topic}', self.received[key].append, qos))
         self.node.create_subscription(DiagnosticArray, '/diagnostics',
                                       self.received['diagnostics'].append, 10)
-        self.image_pub = self.node.create_publisher(Image, 'image', qos)
-        self.info_pub = self.node.create_publisher(CameraInfo, 'camera_info', qos)
+        self.image_pub = self.node.create_publisher(Image, image_topic, image_qos or qos)
+        self.info_pub = self.node.create_publisher(CameraInfo, info_topic, qos)
 
     def matched(self) -> bool:
         return (self.image_pub.get_subscription_count() > 0
@@ -151,10 +154,14 @@ def malformed_messages(height=48, width=64):
             'huge': image_message(np.full((height + 1, width, 3), 200, np.uint8), sec=0)}
 
 
-def make_node(context, pipeline, **parameters):
-    parameters = {'max_image_pixels': 48 * 64, 'diagnostics_period_s': 1.0, **parameters}
+def make_node(context, pipeline, cli_args=None, **parameters):
+    """The node with small test limits; qos reliable, as the probe publishes (auto re-creates
+    the image subscription once it sees the probe, which could lose a frame in a test)."""
+    parameters = {'max_image_pixels': 48 * 64, 'diagnostics_period_s': 1.0, 'qos': 'reliable',
+                  **parameters}
     overrides = [Parameter(name, value=value) for name, value in parameters.items()]
-    return IhoiNode(pipeline=pipeline, context=context, parameter_overrides=overrides)
+    return IhoiNode(pipeline=pipeline, context=context, parameter_overrides=overrides,
+                    cli_args=cli_args)
 
 
 class TwoHandsPipeline(FakePipeline):
@@ -263,14 +270,15 @@ def test_node_answers_with_input_header_and_survives_every_bad_frame(context, ca
         assert probe.received['joint_states'][-1].header.stamp.sec != 3001  # nothing faked
 
         info = CameraInfo(width=64, height=48, k=[500.0, 0, 30, 0, float('nan'), 20, 0, 0, 1])
-        probe.info_pub.publish(info)
-        spin_until(executor, lambda: node._camera_info is not None)
-        bad_before = node.stats.totals['bad']
+        probe.info_pub.publish(info)  # unusable, and no good one yet: the default intrinsics
+        assert spin_until(executor, lambda: 'camera_info k has non-finite' in capfd.readouterr().err)
         probe.image_pub.publish(image_message(rgb, sec=3002))
-        assert spin_until(executor, lambda: node.stats.totals['bad'] == bad_before + 1)
+        assert spin_until(executor,
+                          lambda: probe.received['joint_states'][-1].header.stamp.sec == 3002)
+        assert pipeline.intrinsics_seen[-1] == CameraIntrinsics.default_for(64, 48)
         info.k = [500.0, 0, 30, 0, 510.0, 20, 0, 0, 1]
         probe.info_pub.publish(info)
-        assert spin_until(executor, lambda: node._camera_info.k[4] == 510.0)
+        assert spin_until(executor, lambda: node._camera_intrinsics is not None)
         probe.image_pub.publish(image_message(rgb, sec=3003))
         assert spin_until(executor,
                           lambda: probe.received['joint_states'][-1].header.stamp.sec == 3003)
@@ -354,19 +362,124 @@ def test_bad_start_up_parameters_raise_startup_error(context):
         make_node(context, FakePipeline(), hand='both')
 
 
-def test_config_yaml_lists_every_parameter_with_its_default(context):
-    import yaml
+def test_config_yaml_loads_into_the_node_as_the_defaults(context):
     params_file = REPO / 'config' / 'ihoi.yaml'
-    listed = yaml.safe_load(params_file.read_text())['ihoi_node']['ros__parameters']
-    defaults = NodeSettings()
-    assert listed == {name: getattr(defaults, name) for name in listed}
-    assert set(listed) == set(vars(defaults))
     node = IhoiNode(pipeline=FakePipeline(), context=context,
                     cli_args=['--ros-args', '--params-file', str(params_file)])
     try:
-        assert node.settings == defaults
+        assert node.settings == NodeSettings()
+        descriptor = node.describe_parameter('max_hands')
+        assert descriptor.read_only and descriptor.integer_range[0].to_value == 4
+        assert node.describe_parameter('qos').additional_constraints == \
+            'one of auto, reliable, best_effort'
     finally:
         node.destroy_node()
+
+
+def _spin_answer(executor, probe, sec, timeout_s=TIMEOUT_S) -> bool:
+    """Publish a frame stamped `sec` and wait for its joint states."""
+    probe.image_pub.publish(image_message(np.full((48, 64, 3), 90, np.uint8), sec))
+    return spin_until(executor, lambda: any(m.header.stamp.sec == sec
+                                            for m in probe.received['joint_states']), timeout_s)
+
+
+@pytest.mark.parametrize('publisher_reliability, expected', [
+    (ReliabilityPolicy.RELIABLE, ReliabilityPolicy.RELIABLE),
+    (ReliabilityPolicy.BEST_EFFORT, ReliabilityPolicy.BEST_EFFORT)])
+def test_qos_auto_follows_the_image_publisher(context, publisher_reliability, expected):
+    node = make_node(context, FakePipeline(), qos='auto')
+    assert node.image_reliability == ReliabilityPolicy.BEST_EFFORT  # no publisher known yet
+    probe = Probe(context, image_qos=QoSProfile(depth=5, reliability=publisher_reliability))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert spin_until(executor, node._qos_timer.is_canceled), 'no publisher was seen'
+        assert node.image_reliability == expected
+        assert spin_until(executor, probe.matched)
+        assert _spin_answer(executor, probe, 7)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.node.destroy_node()
+
+
+@pytest.mark.parametrize('qos, expected', [('reliable', ReliabilityPolicy.RELIABLE),
+                                           ('best_effort', ReliabilityPolicy.BEST_EFFORT)])
+def test_qos_reliable_and_best_effort_are_fixed(context, qos, expected):
+    node = make_node(context, FakePipeline(), qos=qos)
+    try:
+        assert node.image_reliability == expected and node._qos_timer is None
+    finally:
+        node.destroy_node()
+
+
+def test_camera_info_topic_follows_the_remapped_image_topic(context):
+    pipeline = FakePipeline()
+    node = make_node(context, pipeline,
+                     cli_args=['--ros-args', '-r', 'image:=/cam/color/image_raw'])
+    probe = Probe(context, image_topic='/cam/color/image_raw',
+                  info_topic='/cam/color/camera_info')
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert node.camera_info_topic == '/cam/color/camera_info'
+        assert spin_until(executor, probe.matched)  # the probe's CameraInfo reaches the node
+        probe.info_pub.publish(CameraInfo(width=64, height=48,
+                                          k=[321.0, 0, 30, 0, 321.0, 20, 0, 0, 1]))
+        assert spin_until(executor, lambda: node._camera_intrinsics is not None)
+        assert _spin_answer(executor, probe, 5)
+        assert pipeline.intrinsics_seen[-1].fx == 321.0
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.node.destroy_node()
+    named = make_node(context, FakePipeline(), camera_info_topic='/other/info')
+    off = make_node(context, FakePipeline(), camera_info_topic='none')
+    try:
+        assert named.camera_info_topic == '/other/info'
+        assert not [s for s in off.subscriptions if s.msg_type is CameraInfo]
+    finally:
+        named.destroy_node()
+        off.destroy_node()
+
+
+def test_uncalibrated_camera_info_does_not_block_frames(context, capfd):
+    """K all zeros (ROS's 'uncalibrated'): every frame is answered with the parameters'
+    intrinsics, with one warning; a NaN CameraInfo after a good one keeps the good one."""
+    pipeline = FakePipeline()
+    node = make_node(context, pipeline, fx=400.0)
+    probe = Probe(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert spin_until(executor, probe.matched)
+        for sec in range(1, 31):
+            probe.info_pub.publish(CameraInfo(width=640, height=480))
+            assert _spin_answer(executor, probe, sec), f'frame {sec} not answered'
+        assert len(probe.received['joint_states']) == 30
+        assert {(i.fx, i.fy, i.cx, i.cy) for i in pipeline.intrinsics_seen} == \
+            {(400.0, 400.0, 32.0, 24.0)}
+        warnings = [line for line in capfd.readouterr().err.splitlines()
+                    if 'uncalibrated' in line]
+        assert len(warnings) == 1, warnings
+        assert 'k is all zeros' in warnings[0] and 'fx, fy, cx, cy parameters' in warnings[0]
+
+        probe.info_pub.publish(CameraInfo(width=64, height=48,
+                                          k=[500.0, 0, 30, 0, 510.0, 20, 0, 0, 1]))
+        assert spin_until(executor, lambda: node._camera_intrinsics is not None)
+        probe.info_pub.publish(CameraInfo(width=64, height=48,
+                                          k=[math.nan, 0, 30, 0, 510.0, 20, 0, 0, 1]))
+        assert spin_until(executor, lambda: 'last good CameraInfo' in capfd.readouterr().err)
+        assert _spin_answer(executor, probe, 100)
+        kept = pipeline.intrinsics_seen[-1]
+        assert (kept.fx, kept.fy, kept.cx, kept.cy) == (500.0, 510.0, 30.0, 20.0)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.node.destroy_node()
 
 
 def test_mesh_resolution_default_matches_the_object_loader():
@@ -490,8 +603,7 @@ def assert_finite(msg):
 @pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason='ihoi_core/assets/sample_hand.png missing')
 def test_tracking_parameters_reach_mediapipe_and_follow_a_moving_hand():
     from ihoi_core.image_io import read_image_rgb
-    from ihoi_ros.node import build_pipeline
-    pipeline = build_pipeline(NodeSettings(checkpoint='none', max_hands=1, tracking=True))
+    pipeline = start_pipeline(NodeSettings(checkpoint='none', max_hands=1, tracking=True))
     try:
         detector = pipeline.config.detector
         assert (detector.max_num_hands, detector.static_image_mode, detector.retry_padded) == \
@@ -507,11 +619,10 @@ def test_tracking_parameters_reach_mediapipe_and_follow_a_moving_hand():
 def test_hand_length_parameter_sets_the_fitted_size_and_the_depth():
     from ihoi_core.hand_model import HAND_LENGTH_M
     from ihoi_core.image_io import read_image_rgb
-    from ihoi_ros.node import build_pipeline
     image = read_image_rgb(str(SAMPLE_IMAGE))
     hands = {}
     for length in (0.0, 0.15, 0.21):
-        pipeline = build_pipeline(NodeSettings(checkpoint='none', hand_length_m=length))
+        pipeline = start_pipeline(NodeSettings(checkpoint='none', hand_length_m=length))
         try:
             hands[length] = pipeline(image).hand
         finally:
