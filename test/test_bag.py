@@ -5,6 +5,7 @@ under test. Frames with a hand use the sample render (ihoi_core/assets/sample_ha
 it exists, a development photo; frames without one are blank.
 """
 import json
+import math
 import os
 import struct
 import time
@@ -26,7 +27,7 @@ from ihoi_core.pipeline import Pipeline
 from ihoi_core.types import CameraIntrinsics, InputError, ObjectMesh, PipelineResult
 from ihoi_ros.bag_io import BagError, BagReader, BagWriter, jazzy_typestore, type_hash
 from ihoi_ros.bag_play import BagPlayer
-from ihoi_ros.bag_process import OUTPUT_TOPICS, BagProcessConfig, process_bag
+from ihoi_ros.bag_process import BagProcessConfig, process_bag
 from ihoi_ros.compressed_image import compressed_image_to_rgb, rgb_to_compressed_fields
 from ihoi_ros.demo import cdr_header_stamp, marker_action, run_demo
 
@@ -126,8 +127,14 @@ def image_message(rgb, kind: str):
     return CompressedImage(**rgb_to_compressed_fields(rgb, kind))
 
 
-def write_input_bag(path: Path, storage: str, kind: str, images) -> list[dict]:
-    """A camera-like bag: CameraInfo + image per frame, and a String; returns what was written."""
+CALIBRATED_K = [300.0, 0.0, SIZE[0] / 2, 0.0, 300.0, SIZE[1] / 2, 0.0, 0.0, 1.0]
+
+
+def write_input_bag(path: Path, storage: str, kind: str, images, info_ks=None) -> list[dict]:
+    """A camera-like bag: CameraInfo + image per frame, and a String; returns what was written.
+
+    `info_ks`: the CameraInfo's k per frame (default: CALIBRATED_K in every frame).
+    """
     topic = IMAGE_TOPIC if kind == 'raw' else f'{IMAGE_TOPIC}/compressed'
     writer = BagWriter(path, storage)
     writer.add_topic(INFO_TOPIC, 'sensor_msgs/msg/CameraInfo')
@@ -139,7 +146,7 @@ def write_input_bag(path: Path, storage: str, kind: str, images) -> list[dict]:
     for index, rgb in enumerate(images):
         bag_ns = START_NS + index * 10**8
         info = CameraInfo(width=SIZE[0], height=SIZE[1],
-                          k=[300.0, 0.0, SIZE[0] / 2, 0.0, 300.0, SIZE[1] / 2, 0.0, 0.0, 1.0])
+                          k=CALIBRATED_K if info_ks is None else info_ks[index])
         info.header.stamp.sec, info.header.stamp.nanosec = 1000 + index, 5000 + index
         info.header.frame_id = 'test_camera'
         image = image_message(rgb, kind)
@@ -421,21 +428,79 @@ def context(monkeypatch):
     rclpy.try_shutdown(context=ctx)
 
 
-def test_bag_topics_are_the_live_node_topics_with_the_same_type_hashes(context):
+class _Recording(_NoHands):
+    """_NoHands that records the intrinsics of every frame."""
+
+    def __init__(self):
+        self.intrinsics = []
+
+    def __call__(self, image_rgb, intrinsics):
+        self.intrinsics.append(intrinsics)
+        return super().__call__(image_rgb, intrinsics)
+
+    def close(self):
+        pass
+
+
+def test_reconstruct_bag_and_node_give_the_same_intrinsics_for_the_same_flags(
+        tmp_path, context, monkeypatch):
+    """--fx 615 alone (fx:=615.0 for the node): fx = fy = 615, centred, in all three."""
+    import ihoi_core.cli
+    import ihoi_ros.cli
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
     from ihoi_ros.node import IhoiNode
-    node = IhoiNode(pipeline=_NoHands(), context=context)
+    rgb = np.full((SIZE[1], SIZE[0], 3), 90, np.uint8)
+    seen = {}
+    for tool in ('reconstruct', 'bag'):
+        recording = seen[tool] = _Recording()
+        monkeypatch.setattr(ihoi_core.cli if tool == 'reconstruct' else ihoi_ros.cli,
+                            'build_pipeline', lambda args, recording=recording: recording)
+    cv2.imwrite(str(tmp_path / 'frame.png'), rgb)
+    assert ihoi_core.cli.main(['reconstruct', str(tmp_path / 'frame.png'), '-o',
+                               str(tmp_path / 'out'), '--fx', '615']) == 0
+    write_input_bag(tmp_path / 'in', 'mcap', 'raw', [rgb])
+    assert ihoi_ros.cli.main(['bag', str(tmp_path / 'in'), '-o', str(tmp_path / 'out_bag'),
+                              '--camera-info-topic', '', '--fx', '615']) == 0
+    seen['node'] = _Recording()
+    node = IhoiNode(pipeline=seen['node'], context=context, parameter_overrides=[
+        Parameter('fx', value=615.0), Parameter('camera_info_topic', value='none'),
+        Parameter('qos', value='reliable')])
+    probe = rclpy.create_node('probe', context=context)
+    publisher = probe.create_publisher(Image, 'image', 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe)
     try:
-        published = {pub.topic_name: pub.msg_type for pub in node.publishers}
-        for _, suffix, msgtype in OUTPUT_TOPICS:
-            topic = f'{NODE}/{suffix}'
-            package, _, name = msgtype.split('/')
-            assert topic in published, topic
-            assert f'{published[topic].__module__.split(".")[0]}/{published[topic].__name__}' \
-                == f'{package}/{name}'
-            info = node.get_publishers_info_by_topic(topic)
-            assert info and str(info[0].topic_type_hash) == type_hash(msgtype), topic
+        deadline = time.monotonic() + 20.0
+        while not publisher.get_subscription_count() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        publisher.publish(image_message(rgb, 'raw'))
+        while not seen['node'].intrinsics and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
     finally:
+        executor.shutdown()
         node.destroy_node()
+        probe.destroy_node()
+    expected = CameraIntrinsics(615.0, 615.0, SIZE[0] / 2, SIZE[1] / 2, *SIZE)
+    assert {tool: recording.intrinsics for tool, recording in seen.items()} == \
+        {tool: [expected] for tool in seen}
+
+
+def test_uncalibrated_camera_info_in_a_bag_falls_back_with_one_note(tmp_path):
+    """K all zeros, then a good K, then NaN: no frame is bad; the NaN keeps the good one."""
+    images = [np.full((SIZE[1], SIZE[0], 3), 90, np.uint8)] * 4
+    nan_k = [math.nan] + CALIBRATED_K[1:]
+    write_input_bag(tmp_path / 'in', 'sqlite3', 'raw', images,
+                    info_ks=[[0.0] * 9, [0.0] * 9, CALIBRATED_K, nan_k])
+    recording = _Recording()
+    summary = process_bag(BagProcessConfig(str(tmp_path / 'in'), str(tmp_path / 'out'),
+                                           fx=500.0), recording)
+    assert summary.status == 'complete' and summary.frames == 4 and summary.bad_frames == 0
+    assert [i.fx for i in recording.intrinsics] == [500.0, 500.0, 300.0, 300.0]
+    notes = [note for note in summary.notes if 'CameraInfo ignored' in note]
+    assert len(notes) == 2 and 'uncalibrated' in notes[0] and 'non-finite' in notes[1]
 
 
 def test_play_publishes_with_recorded_timing_and_decompresses(tmp_path, context, hand_rgb):

@@ -7,9 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ihoi_core.types import InputError
-from ihoi_ros.image_conversion import (camera_info_to_intrinsics, fallback_intrinsics,
-                                       image_to_rgb, rgb_to_image_fields)
+from ihoi_core.types import CameraIntrinsics, InputError
+from ihoi_ros.image_conversion import camera_info_to_intrinsics, image_to_rgb, rgb_to_image_fields
 
 RNG_SEED = 7
 
@@ -136,20 +135,27 @@ def test_camera_info_gives_intrinsics():
 @pytest.mark.parametrize('info, expected', [
     (_camera_info([500.0, 0, 320, 0, math.nan, 240, 0, 0, 1]), 'non-finite'),
     (_camera_info([math.inf, 0, 320, 0, 500, 240, 0, 0, 1]), 'non-finite'),
-    (_camera_info([0.0] * 9), 'focal lengths must be positive'),
+    (_camera_info([0.0] * 9), r'uncalibrated \(k is all zeros\)'),
+    (_camera_info([0.0, 0, 320, 0, 500, 240, 0, 0, 1]), 'focal lengths must be positive'),
     (_camera_info([-500.0, 0, 320, 0, 500, 240, 0, 0, 1]), 'focal lengths must be positive'),
     (_camera_info([500.0, 0, 320, 0, 500, 240, 0, 0, 1], width=0), 'image size must be positive'),
     (_camera_info([500.0, 0, 320]), 'k must have 9 elements, got 3'),
 ])
-def test_bad_camera_info_raises_input_error(info, expected):
+def test_unusable_camera_info_raises_input_error_naming_the_cause(info, expected):
     with pytest.raises(InputError, match=expected):
         camera_info_to_intrinsics(info)
 
 
-def test_fallback_intrinsics_zero_means_default():
-    intrinsics = fallback_intrinsics(640, 480)
-    assert (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy) == (640, 640, 320, 240)
-    intrinsics = fallback_intrinsics(640, 480, fx=500.0, cy=200.0)
-    assert (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy) == (500, 640, 320, 200)
+def test_from_values_one_focal_length_serves_both_axes():
+    values = (lambda i: (i.fx, i.fy, i.cx, i.cy))
+    assert values(CameraIntrinsics.from_values(640, 480)) == (640, 640, 320, 240)
+    assert values(CameraIntrinsics.from_values(640, 480, fx=615.0)) == (615, 615, 320, 240)
+    assert values(CameraIntrinsics.from_values(640, 480, fy=615.0)) == (615, 615, 320, 240)
+    assert values(CameraIntrinsics.from_values(640, 480, 0.0, 0.0, 0.0, 0.0)) == \
+        (640, 640, 320, 240)  # 0 = not given, as the node's parameters say
+    assert values(CameraIntrinsics.from_values(640, 480, 500.0, 510.0, None, 200.0)) == \
+        (500, 510, 320, 200)
     with pytest.raises(InputError, match='non-finite'):
-        fallback_intrinsics(640, 480, fx=math.nan)
+        CameraIntrinsics.from_values(640, 480, fx=math.nan)
+    with pytest.raises(InputError, match='focal lengths must be positive'):
+        CameraIntrinsics.from_values(640, 480, fx=-1.0)

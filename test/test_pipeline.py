@@ -179,9 +179,22 @@ def test_refinement_moves_fingers_out_of_the_object_and_recomputes_it():
     assert result.hand.reprojection_error_px < 20.0
 
 
-def test_the_cli_offers_the_pipeline_hand_choices():
-    from ihoi_core import cli, pipeline
-    assert cli.HAND_CHOICES == pipeline.HAND_CHOICES
+def test_pipeline_settings_defaults_give_the_default_config():
+    from ihoi_core.settings import PipelineSettings
+    assert PipelineSettings().pipeline_config() == PipelineConfig()
+
+
+def test_cli_flags_give_pipeline_settings():
+    from ihoi_core.cli import make_parser, pipeline_settings
+    from ihoi_core.settings import PipelineSettings
+    args = make_parser().parse_args(['bench', '--hand', 'left', '--max-hands', '1', '--tracking',
+                                     '--refine', '--refine-iterations', '3', '--hand-length-m',
+                                     '0.18', '--checkpoint', 'none', '--mesh-resolution', '32'])
+    assert pipeline_settings(args) == PipelineSettings(
+        hand='left', checkpoint='none', mesh_resolution=32, refine=True, refine_iterations=3,
+        hand_length_m=0.18, max_hands=1, tracking=True)
+    args = make_parser().parse_args(['reconstruct', 'a.png', '-o', 'out'])  # no detector flags
+    assert pipeline_settings(args) == PipelineSettings()
 
 
 def test_refinement_is_warmed_up_at_start_only_when_it_will_run(monkeypatch):
