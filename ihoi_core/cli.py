@@ -17,8 +17,8 @@ _DEFAULTS = PipelineSettings()
 def add_camera_args(parser: argparse.ArgumentParser) -> None:
     """--fx, --fy, --cx, --cy: intrinsics for images without a CameraInfo."""
     group = parser.add_argument_group(
-        'camera intrinsics (a single focal length serves both axes; none: focal length = the '
-        'longer image side, principal point = the image centre)')
+        'camera intrinsics (one focal length serves both axes; default: focal length = the '
+        'longer image side, centred)')
     for name in ('fx', 'fy', 'cx', 'cy'):
         group.add_argument(f'--{name}', type=float, default=None, help=f'{name} in pixels')
 

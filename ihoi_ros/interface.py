@@ -283,12 +283,17 @@ def readme_table_span(text: str, table: str) -> tuple[int, int] | None:
     return None if match is None else match.span(1)
 
 
+def readme_block(table: str) -> str:
+    """What belongs between the marker lines of `table`: the table, with a blank line around."""
+    return f'\n{README_TABLES[table]()}\n\n'
+
+
 def with_readme_tables(text: str) -> str:
     """`text` with every marked table replaced by the generated one."""
-    for table, generate in README_TABLES.items():
+    for table in README_TABLES:
         span = readme_table_span(text, table)
         if span is not None:
-            text = text[:span[0]] + generate() + '\n' + text[span[1]:]
+            text = text[:span[0]] + readme_block(table) + text[span[1]:]
     return text
 
 

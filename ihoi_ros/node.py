@@ -89,8 +89,9 @@ class IhoiNode(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._image_sub = self._subscribe_image(self.settings.qos == 'reliable')
         self._qos_timer = None
-        if self.settings.qos == 'auto':
+        if self.settings.qos == 'auto':  # best-effort until the publishers are known
             self._qos_timer = self.create_timer(QOS_CHECK_PERIOD_S, self._match_image_publishers)
+            self._match_image_publishers()  # nodes of this process are known already
         self.camera_info_topic = self.settings.camera_info_topic or camera_info_topic_for(
             self._image_sub.topic_name)
         if self.camera_info_topic != 'none':

@@ -10,7 +10,7 @@ import yaml
 
 from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETERS, README_TABLES, NodeSettings,
                                 camera_info_topic_for, parameter_problem, parameters_yaml,
-                                readme_table_span, with_readme_tables)
+                                readme_block, readme_table_span, with_readme_tables)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -31,7 +31,7 @@ def test_readme_tables_are_the_generated_ones(table):
     span = readme_table_span(text, table)
     if span is None:
         pytest.skip(f'README.md has no <!-- {table}:begin --> / <!-- {table}:end --> markers')
-    assert text[span[0]:span[1]] == README_TABLES[table]() + '\n', \
+    assert text[span[0]:span[1]] == readme_block(table), \
         f'README.md {table} table is stale: python -m ihoi_ros.interface --readme README.md'
 
 
@@ -39,9 +39,9 @@ def test_readme_tables_are_replaced_between_the_markers_only():
     text = ('# Title\n<!-- topics:begin -->\nold\n<!-- topics:end -->\nmiddle\n'
             '<!-- parameters:begin -->\n<!-- parameters:end -->\nend\n')
     new = with_readme_tables(text)
-    assert new.startswith('# Title\n<!-- topics:begin -->\n| topic |')
-    assert '\n<!-- topics:end -->\nmiddle\n<!-- parameters:begin -->\n| parameter |' in new
-    assert new.endswith('\n<!-- parameters:end -->\nend\n') and 'old' not in new
+    assert new.startswith('# Title\n<!-- topics:begin -->\n\n| topic |')
+    assert '\n\n<!-- topics:end -->\nmiddle\n<!-- parameters:begin -->\n\n| parameter |' in new
+    assert new.endswith('|\n\n<!-- parameters:end -->\nend\n') and 'old' not in new
     assert with_readme_tables(new) == new
 
 

@@ -271,7 +271,8 @@ def test_node_answers_with_input_header_and_survives_every_bad_frame(context, ca
 
         info = CameraInfo(width=64, height=48, k=[500.0, 0, 30, 0, float('nan'), 20, 0, 0, 1])
         probe.info_pub.publish(info)  # unusable, and no good one yet: the default intrinsics
-        assert spin_until(executor, lambda: 'camera_info k has non-finite' in capfd.readouterr().err)
+        assert spin_until(executor,
+                          lambda: 'camera_info k has non-finite' in capfd.readouterr().err)
         probe.image_pub.publish(image_message(rgb, sec=3002))
         assert spin_until(executor,
                           lambda: probe.received['joint_states'][-1].header.stamp.sec == 3002)
