@@ -47,22 +47,26 @@ _JOINT_STATE = 'sensor_msgs/msg/JointState'
 _POSE_ARRAY = 'geometry_msgs/msg/PoseArray'
 _POSE = 'geometry_msgs/msg/PoseStamped'
 _MARKER = 'visualization_msgs/msg/Marker'
+
+
+def _side_topics(side: str) -> tuple[Topic, ...]:
+    """The largest hand of one side (ResultMessages' left_* or right_* fields)."""
+    return (Topic(f'{side}/hand_joint_states', _JOINT_STATE, f'{side}_joint_state',
+                  f"The largest {side} hand's joint angles, with any hand policy"),
+            Topic(f'{side}/hand_keypoints', _POSE_ARRAY, f'{side}_keypoints',
+                  f"The largest {side} hand's keypoints"),
+            Topic(f'{side}/wrist_pose', _POSE, f'{side}_wrist_pose',
+                  f"The largest {side} hand's wrist pose"))
+
+
 OUTPUT_TOPICS = (
     Topic('hand_joint_states', _JOINT_STATE, 'joint_state',
           "The chosen hand's 45 joint angles (MANO order, axis-angle components)"),
     Topic('hand_keypoints', _POSE_ARRAY, 'keypoints',
           "The chosen hand's 21 keypoints, MediaPipe order, camera frame"),
     Topic('wrist_pose', _POSE, 'wrist_pose', "The chosen hand's wrist pose (camera from wrist)"),
-    Topic('left/hand_joint_states', _JOINT_STATE, 'left_joint_state',
-          "The largest left hand's joint angles, with any hand policy"),
-    Topic('left/hand_keypoints', _POSE_ARRAY, 'left_keypoints',
-          "The largest left hand's keypoints"),
-    Topic('left/wrist_pose', _POSE, 'left_wrist_pose', "The largest left hand's wrist pose"),
-    Topic('right/hand_joint_states', _JOINT_STATE, 'right_joint_state',
-          "The largest right hand's joint angles, with any hand policy"),
-    Topic('right/hand_keypoints', _POSE_ARRAY, 'right_keypoints',
-          "The largest right hand's keypoints"),
-    Topic('right/wrist_pose', _POSE, 'right_wrist_pose', "The largest right hand's wrist pose"),
+    *_side_topics('left'),
+    *_side_topics('right'),
     Topic('hand_mesh', _MARKER, 'hand_marker',
           'Hand meshes, TRIANGLE_LIST, camera frame: id 0 the chosen hand, id k the k-th other '
           'hand; DELETE when absent', others='other_hand_markers'),
