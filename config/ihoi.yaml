@@ -5,33 +5,29 @@ ihoi_node:
   ros__parameters:
     # Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)
     image_topic: 'image'
-    # Input CameraInfo topic; '' = <image topic's namespace>/camera_info, as image_transport does;
-    # 'none' = use fx, fy, cx, cy. An unusable CameraInfo (k all zeros, NaN, focal length <= 0) is
-    # ignored with a warning: the last good one stays
+    # Input CameraInfo topic; '' = <image namespace>/camera_info; 'none' = use fx, fy, cx, cy. An
+    # unusable one (K zero, NaN) is ignored with a warning
     camera_info_topic: ''
-    # Input reliability: auto = as the image topic's publishers (reliable if all are, best-effort
-    # until one is seen), reliable, or best_effort (one of auto, reliable, best_effort)
+    # Input reliability: auto = as the image publishers (reliable if all are), reliable or
+    # best_effort (one of auto, reliable, best_effort)
     qos: 'auto'
-    # Which hands get an object: all (Marker id k = hand k; id 0 and the joint states are the
-    # largest), or only the largest, the largest right or left (one of all, largest, right, left;
-    # can change at runtime)
+    # Which hands get an object: all (Marker id k = hand k), the largest, or the largest right or
+    # left (one of all, largest, right, left; dynamic)
     hand: 'all'
     # Hands MediaPipe looks for per frame (1 to 4)
     max_hands: 2
-    # MediaPipe's video mode: follow tracked hands between frames, detect only while fewer than
-    # max_hands are tracked (frames in order)
+    # MediaPipe's video mode: follow hands between frames (frames in order)
     tracking: false
-    # The operator's hand, wrist crease to middle fingertip, metres, for every hand instead of
-    # MediaPipe's estimate; 0 = estimate (0 to 0.4)
+    # The operator's hand length, wrist to middle fingertip, metres; 0 = estimate (0 to 0.4)
     hand_length_m: 0.0
-    # Focal length x, pixels, while no usable CameraInfo came; 0 = not given (one given focal
-    # length serves both axes; none: the longer image side) (0 to 100000; can change at runtime)
+    # Focal length x, pixels, until a usable CameraInfo; 0 = not given (one focal length serves
+    # both axes; none: the longer image side) (0 to 100000; dynamic)
     fx: 0.0
-    # Focal length y, pixels (as fx) (0 to 100000; can change at runtime)
+    # Focal length y, pixels (as fx) (0 to 100000; dynamic)
     fy: 0.0
-    # Principal point x, pixels (as fx); 0 = the image centre (0 to 100000; can change at runtime)
+    # Principal point x, pixels (as fx); 0 = the image centre (0 to 100000; dynamic)
     cx: 0.0
-    # Principal point y, pixels (as fx); 0 = the image centre (0 to 100000; can change at runtime)
+    # Principal point y, pixels (as fx); 0 = the image centre (0 to 100000; dynamic)
     cy: 0.0
     # Object model weights; '' = the shipped ones, 'none' = hands only
     checkpoint: ''
@@ -41,7 +37,7 @@ ihoi_node:
     refine: false
     # Adam steps of the refinement (1 to 200)
     refine_iterations: 6
-    # Publish ~/debug_image (drawn only while something subscribes) (can change at runtime)
+    # Publish ~/debug_image (drawn only while something subscribes) (dynamic)
     publish_debug_image: true
     # Larger images are skipped with a warning (1 to 268435456)
     max_image_pixels: 16777216

@@ -52,7 +52,7 @@ _MARKER = 'visualization_msgs/msg/Marker'
 def _side_topics(side: str) -> tuple[Topic, ...]:
     """The largest hand of one side (ResultMessages' left_* or right_* fields)."""
     return (Topic(f'{side}/hand_joint_states', _JOINT_STATE, f'{side}_joint_state',
-                  f"The largest {side} hand's joint angles, with any hand policy"),
+                  f"The largest {side} hand's joint angles"),
             Topic(f'{side}/hand_keypoints', _POSE_ARRAY, f'{side}_keypoints',
                   f"The largest {side} hand's keypoints"),
             Topic(f'{side}/wrist_pose', _POSE, f'{side}_wrist_pose',
@@ -105,28 +105,27 @@ class NodeSettings:
     image_topic: str = parameter(
         'image', 'Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)')
     camera_info_topic: str = parameter(
-        '', "Input CameraInfo topic; '' = <image topic's namespace>/camera_info, as "
-        "image_transport does; 'none' = use fx, fy, cx, cy. An unusable CameraInfo (k all "
-        'zeros, NaN, focal length <= 0) is ignored with a warning: the last good one stays')
+        '', "Input CameraInfo topic; '' = <image namespace>/camera_info; 'none' = use fx, fy, "
+        'cx, cy. An unusable one (K zero, NaN) is ignored with a warning')
     qos: str = parameter(
-        'auto', "Input reliability: auto = as the image topic's publishers (reliable if all "
-        'are, best-effort until one is seen), reliable, or best_effort', choices=QOS_CHOICES)
+        'auto', 'Input reliability: auto = as the image publishers (reliable if all are), '
+        'reliable or best_effort', choices=QOS_CHOICES)
     hand: str = parameter(
-        _PIPELINE.hand, 'Which hands get an object: all (Marker id k = hand k; id 0 and the '
-        'joint states are the largest), or only the largest, the largest right or left',
+        _PIPELINE.hand, 'Which hands get an object: all (Marker id k = hand k), the largest, '
+        'or the largest right or left',
         choices=HAND_CHOICES, read_only=False)
     max_hands: int = parameter(_PIPELINE.max_hands, 'Hands MediaPipe looks for per frame',
                                range=(1, 4))
     tracking: bool = parameter(
-        _PIPELINE.tracking, "MediaPipe's video mode: follow tracked hands between frames, "
-        'detect only while fewer than max_hands are tracked (frames in order)')
+        _PIPELINE.tracking, "MediaPipe's video mode: follow hands between frames (frames in "
+        'order)')
     hand_length_m: float = parameter(
-        _PIPELINE.hand_length_m, "The operator's hand, wrist crease to middle fingertip, "
-        "metres, for every hand instead of MediaPipe's estimate; 0 = estimate",
+        _PIPELINE.hand_length_m, "The operator's hand length, wrist to middle fingertip, "
+        'metres; 0 = estimate',
         range=(0.0, 0.4))
     fx: float = parameter(
-        0.0, 'Focal length x, pixels, while no usable CameraInfo came; 0 = not given (one '
-        'given focal length serves both axes; none: the longer image side)', range=_PIXELS,
+        0.0, 'Focal length x, pixels, until a usable CameraInfo; 0 = not given (one focal '
+        'length serves both axes; none: the longer image side)', range=_PIXELS,
         read_only=False)
     fy: float = parameter(0.0, 'Focal length y, pixels (as fx)', range=_PIXELS,
                           read_only=False)
@@ -231,7 +230,7 @@ def _constraints(spec: ParameterSpec) -> str:
         low, high = (f'{v:g}' if isinstance(v, float) else str(v) for v in spec.range)
         words.append(f'{low} to {high}')
     if not spec.read_only:
-        words.append('can change at runtime')
+        words.append('dynamic')
     return '; '.join(words)
 
 
@@ -270,7 +269,13 @@ def topics_markdown() -> str:
     for name, msgtype, description in INPUT_TOPICS:
         rows.append(f'| `{name}` (in) | {_short_type(msgtype)} | {description} |')
     for topic in OUTPUT_TOPICS:
-        rows.append(f'| `~/{topic.name}` | {_short_type(topic.msgtype)} | {topic.description} |')
+        if topic.name.startswith('right/'):
+            continue  # one row with its left twin
+        name, description = topic.name, topic.description
+        if name.startswith('left/'):
+            name = name.replace('left/', '{left,right}/')
+            description = description.replace('left', 'left (right)')
+        rows.append(f'| `~/{name}` | {_short_type(topic.msgtype)} | {description} |')
     rows.append('| `{}` | {} | {} |'.format(DIAGNOSTICS[0], _short_type(DIAGNOSTICS[1]),
                                            DIAGNOSTICS[2]))
     depths = sorted({topic.depth for topic in OUTPUT_TOPICS})
