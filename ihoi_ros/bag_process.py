@@ -21,11 +21,11 @@ import json
 import posixpath
 import shutil
 import statistics
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ihoi_core.progress import progress_bar
 from ihoi_core.types import InputError
 from ihoi_ros.bag_io import STORAGES, BagError, BagMessage, BagReader, BagWriter, storage_of
 
@@ -129,38 +129,6 @@ class BagSummary:
             values[f'{key}_median'] = round(statistics.median(samples), 2) if samples else None
         values['frames_per_s'] = round(self.frames_per_s, 3)
         return values
-
-
-class Progress:
-    """A one-line progress bar (frames/s, ETA) on a terminal; a line every 10 s otherwise."""
-
-    def __init__(self, total: int | None, stream=None, width: int = 24):
-        self.total, self.width = total, width
-        self.stream = stream if stream is not None else sys.stderr
-        self.tty = bool(getattr(self.stream, 'isatty', lambda: False)())
-        self.start_s = self._last_s = time.monotonic()
-
-    def update(self, done: int, with_hand: int, force: bool = False) -> None:
-        now = time.monotonic()
-        if not force and now - self._last_s < (0.2 if self.tty else 10.0):
-            return
-        self._last_s = now
-        rate = done / max(now - self.start_s, 1e-9)
-        if self.total:
-            filled = int(self.width * min(done / self.total, 1.0))
-            eta_s = max(self.total - done, 0) / rate if rate > 0 else 0.0
-            line = (f'[{"#" * filled}{"." * (self.width - filled)}] {done}/{self.total} '
-                    f'frames  {rate:.1f} frames/s  ETA {int(eta_s) // 60}:{int(eta_s) % 60:02d}')
-        else:
-            line = f'{done} frames  {rate:.1f} frames/s'
-        line += f'  {with_hand} with a hand'
-        self.stream.write(('\r' + line + '\x1b[K') if self.tty else line + '\n')
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write('\n')
-            self.stream.flush()
 
 
 def choose_topics(topics: dict, image_topic: str, camera_info_topic: str | None
@@ -337,14 +305,15 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
     summary.notes += [reader.recovery] if reader.recovery else []
     storage = config.storage or storage_of(Path(config.input)) or 'sqlite3'
     run = _Run(config, pipeline, summary, BagWriter(output, storage))
-    progress = Progress(summary.frames_total, progress_stream)
+    progress = progress_bar(summary.frames_total, 'frame', stream=progress_stream)
     start_s = time.monotonic()
     try:
         run.start(export_root)
         for message in reader.messages():
             if message.topic.name == image_topic:
                 run.image(message)
-                progress.update(summary.frames, summary.with_hand)
+                progress.set_postfix_str(f'{summary.with_hand} with a hand', refresh=False)
+                progress.update(summary.frames - progress.n)
             else:
                 if message.topic.name == info_topic:
                     run.processor.camera_info(message)  # BagError when it does not deserialize
@@ -358,7 +327,7 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
         summary.wall_s = time.monotonic() - start_s
         if summary.status == 'running':  # an unexpected exception is on its way up
             summary.status, summary.error = 'partial', 'stopped by an internal error'
-        progress.update(summary.frames, summary.with_hand, force=True)
+        progress.update(summary.frames - progress.n)
         progress.close()
         run.finish()
     return summary

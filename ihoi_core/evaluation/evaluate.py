@@ -27,12 +27,13 @@ from pathlib import Path
 import numpy as np
 
 from ihoi_core.evaluation.baseline import primitive_mesh
-from ihoi_core.sdf.hand_view import Pose
-from ihoi_core.evaluation.eval_data import EvalSample, hand_result, load_eval_samples, random_subset
+from ihoi_core.evaluation.eval_data import (EvalSample, hand_result, load_eval_samples,
+                                            random_subset)
 from ihoi_core.evaluation.metrics import intersection_volume_cm3, point_metrics, sample_surface
 from ihoi_core.evaluation.noise import PoseNoise, measure_estimator_error, noisy_pose
+from ihoi_core.progress import progress_bar
+from ihoi_core.sdf.hand_view import Pose
 from ihoi_core.sdf.object_model import SDFObjectModel
-from ihoi_core.training.progress import ProgressBar
 
 CONDITIONS = ('true', 'noise0.5', 'noise1', 'noise1.5', 'mediapipe', 'mediapipe_known_size')
 NOISE_LEVELS = {'true': 0.0, 'noise0.5': 0.5, 'noise1': 1.0, 'noise1.5': 1.5}
@@ -176,12 +177,13 @@ def evaluate_split(samples: list[EvalSample], models: dict[str, SDFObjectModel],
     ('ms' aside: the timings then come from single-threaded processes)."""
     results: dict[int, tuple[list[dict], list[dict]]] = {}
     sheet = sheet_samples(len(samples), keep_meshes)
-    bar = ProgressBar(len(samples))
+    bar = progress_bar(len(samples), 'sample')
     if workers <= 1:
         for i, sample in enumerate(samples):
             results[i] = score_sample(i, sample, models, conditions, noise, seed,
                                       i in sheet)
-            bar.update(len(results), sample.object_id)
+            bar.set_postfix_str(sample.object_id, refresh=False)
+            bar.update()
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -192,8 +194,8 @@ def evaluate_split(samples: list[EvalSample], models: dict[str, SDFObjectModel],
             for future in as_completed(futures):
                 i, result = future.result()
                 results[i] = result
-                bar.update(len(results), samples[i].object_id)
-    bar.update(len(results), force=True)
+                bar.set_postfix_str(samples[i].object_id, refresh=False)
+                bar.update()
     bar.close()
     records = [r for i in sorted(results) for r in results[i][0]]
     meshes = [m for i in sorted(results) for m in results[i][1]]

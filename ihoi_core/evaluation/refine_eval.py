@@ -30,16 +30,16 @@ import cv2
 import numpy as np
 import torch
 
+from ihoi_core.evaluation.eval_data import hand_result, load_eval_samples, random_subset
+from ihoi_core.evaluation.evaluate import (_noise_model, bootstrap_mean, condition_pose,
+                                           score_mesh, sheet_samples)
+from ihoi_core.evaluation.simulation import (FREE_FALL_MM, FRICTION, MASS_KG, STEPS,
+                                             simulation_displacement_mm)
 from ihoi_core.hand_mesh import hand_mesh
+from ihoi_core.progress import progress_bar
 from ihoi_core.refine import RefineConfig, refine_hand
 from ihoi_core.sdf.hand_view import Pose
-from ihoi_core.evaluation.eval_data import hand_result, load_eval_samples, random_subset
-from ihoi_core.evaluation.evaluate import (_noise_model, bootstrap_mean, condition_pose, score_mesh,
-                                    sheet_samples)
 from ihoi_core.sdf.object_model import SDFObjectModel
-from ihoi_core.training.progress import ProgressBar
-from ihoi_core.evaluation.simulation import (FREE_FALL_MM, FRICTION, MASS_KG, STEPS,
-                                      simulation_displacement_mm)
 from ihoi_core.types import CameraIntrinsics
 
 PICTURE_SAMPLES = 4
@@ -77,20 +77,21 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
     rows, picture = [], []
     # Spread over the split: the first scored sample at or after each of these indices.
     picture_from = sorted(sheet_samples(len(samples), PICTURE_SAMPLES))
-    bar = ProgressBar(len(samples))
+    bar = progress_bar(len(samples), 'sample')
     for i, sample in enumerate(samples):
+        bar.set_postfix_str(sample.object_id, refresh=False)
         K = sample.K
         intr = sample.intrinsics
         true_hand = hand_result(sample.true_pose, K)
         pose = condition_pose(sample, i, condition, noise, seed)
         if pose is None:  # no MediaPipe fit
-            bar.update(i + 1)
+            bar.update()
             continue
         hand0 = hand_result(pose, K)
         hand0.keypoints_2d = keypoint_targets(true_hand, seed, i, keypoint_sigma_px)
         mesh0, _, sdf_fn = model.reconstruct_with_field(sample.image, intr, hand0)
         if mesh0 is None:
-            bar.update(i + 1)
+            bar.update()
             continue
         start = time.perf_counter()
         out = refine_hand(mesh, hand0.articulation, hand0.scale, hand0.c_T_w, False,
@@ -118,7 +119,7 @@ def evaluate_refinement(data_dir: Path, out_dir: Path, model: SDFObjectModel, sp
         if len(picture) < len(picture_from) and i >= picture_from[len(picture)]:
             picture.append(_before_after_row(sample, intr, hand0, mesh0, hand1, mesh1,
                                              true_hand))
-        bar.update(i + 1, sample.object_id)
+        bar.update()
     bar.close()
     report = summarize_refinement(rows, seed)
     report.update({'rows': rows, 'split': split, 'samples': len(samples), 'level': level,

@@ -27,18 +27,20 @@ import numpy as np
 import torch
 import trimesh
 
-from ihoi_core.hand_mesh import hand_mesh
-from ihoi_core.refine import RefineConfig, SdfFn, refine_hand
 from ihoi_core.evaluation.ceiling import moved_surface
-from ihoi_core.sdf.hand_view import Pose
-from ihoi_core.evaluation.eval_data import EvalSample, hand_result, load_eval_samples, random_subset
-from ihoi_core.evaluation.evaluate import _noise_model, bootstrap_mean, condition_pose, sheet_samples
+from ihoi_core.evaluation.eval_data import (EvalSample, hand_result, load_eval_samples,
+                                            random_subset)
+from ihoi_core.evaluation.evaluate import (_noise_model, bootstrap_mean, condition_pose,
+                                           sheet_samples)
 from ihoi_core.evaluation.metrics import intersection_volume_cm3
 from ihoi_core.evaluation.noise import PoseNoise
-from ihoi_core.training.progress import ProgressBar
 from ihoi_core.evaluation.refine_eval import (LEVEL_CONDITIONS, hand_touches, keypoint_targets,
-                                       report_json)
+                                              report_json)
 from ihoi_core.evaluation.simulation import FREE_FALL_MM, simulate_object
+from ihoi_core.hand_mesh import hand_mesh
+from ihoi_core.progress import progress_bar
+from ihoi_core.refine import RefineConfig, SdfFn, refine_hand
+from ihoi_core.sdf.hand_view import Pose
 from ihoi_core.types import CameraIntrinsics
 
 HANDS = {'noisy': 'noisy articulation', 'refined': 'refined against the true object',
@@ -160,19 +162,21 @@ def truth_records(samples: list[EvalSample], condition: str, noise: PoseNoise,
     shown = sheet_samples(len(samples), PICTURE_SAMPLES)
     args = [(i, s, condition, noise, config, seed, keypoint_sigma_px, simulate, i in shown)
             for i, s in enumerate(samples)]
-    bar = ProgressBar(len(samples))
+    bar = progress_bar(len(samples), 'sample')
     results: dict[int, tuple] = {}
     if workers <= 1:
         for a in args:
             results[a[0]] = truth_record(*a)
-            bar.update(len(results), a[1].object_id)
+            bar.set_postfix_str(a[1].object_id, refresh=False)
+            bar.update()
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
         with ProcessPoolExecutor(workers, multiprocessing.get_context('spawn')) as pool:
             for i, result in enumerate(pool.map(_record_in_worker, *zip(*args))):
                 results[i] = result
-                bar.update(len(results), samples[i].object_id)
+                bar.set_postfix_str(samples[i].object_id, refresh=False)
+                bar.update()
     bar.close()
     ordered = [results[i] for i in sorted(results)]
     return ([r for r, _ in ordered if r is not None],

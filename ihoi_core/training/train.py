@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ihoi_core.progress import progress_bar
 from ihoi_core.sdf.checkpoint import FORMAT, WeightsError, read_checkpoint, save_atomic
 from ihoi_core.sdf.config import ModelConfig, TrainConfig
+from ihoi_core.sdf.network import HandObjectSDF
 from ihoi_core.training.curves import write_loss_curves
 from ihoi_core.training.dataset import CompactSample, load_compact, make_batch
 from ihoi_core.training.losses import Batch, sdf_losses
-from ihoi_core.sdf.network import HandObjectSDF
-from ihoi_core.training.progress import ProgressBar
 
 WARMUP = 200
 
@@ -110,8 +110,8 @@ def train(data_dir: Path, out_dir: Path, model_cfg: ModelConfig = ModelConfig(),
         (out_dir / 'history.json').write_text(json.dumps(history))
 
     model.train()
-    bar = ProgressBar(cfg.iterations, step)
-    start = time.perf_counter()
+    bar = progress_bar(cfg.iterations, initial=step)
+    start, out_of_time = time.perf_counter(), False
     window: list[dict[str, float]] = []
     crop, crop_scale = model_cfg.encoder.crop_size, model_cfg.encoder.crop_scale
     while step < cfg.iterations:
@@ -134,15 +134,16 @@ def train(data_dir: Path, out_dir: Path, model_cfg: ModelConfig = ModelConfig(),
             history['val'].append({'step': step,
                                    'l1': validation_l1(model, val_batches, cfg.clamp)})
         last_l1 = history['train'][-1]['l1'] * 120.0 if history['train'] else float('nan')
-        bar.update(step, f'L1 {last_l1:.2f} mm')
+        bar.set_postfix_str(f'L1 {last_l1:.2f} mm', refresh=False)
+        bar.update()
         out_of_time = cfg.minutes > 0 and time.perf_counter() - start > cfg.minutes * 60.0
         if step % cfg.checkpoint_every == 0 or step == cfg.iterations or out_of_time:
             save()
         if out_of_time:
-            log(f'\nstopping at step {step}: the {cfg.minutes} minute budget is spent')
             break
-    bar.update(step, force=True)
     bar.close()
+    if out_of_time:
+        log(f'stopping at step {step}: the {cfg.minutes} minute budget is spent')
     if not latest.exists():  # resumed at the end already
         save()
     return latest
