@@ -1,5 +1,6 @@
 # Set-up, tests and demo. Every target creates .venv and installs the pinned dependencies the
-# first time (a few minutes); later runs reuse it (the stamp file below).
+# first time (a few minutes): the runtime's (requirements.txt) and the research extras' (setup.py),
+# so that `make test` tests everything; later runs reuse it (the stamp file below).
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -14,7 +15,8 @@ $(STAMP): requirements.txt setup.py
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	@# MediaPipe without its declared extras (jax, opencv-contrib, ...): see STACK notes in README.
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps mediapipe==0.10.21
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps -e .
+	@# The package with the research extras (data engine, evaluation) and pytest: setup.py.
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[data,eval,test]'
 	@touch $@
 
 test: setup

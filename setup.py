@@ -8,6 +8,16 @@ from glob import glob
 from setuptools import find_packages, setup
 
 PACKAGE = 'ihoi_ros'
+# Research-only dependencies, pinned: `pip install -e .[data,eval]`. The runtime's pins are in
+# requirements.txt; the node and `ihoi reconstruct` / `ihoi bag` need none of these.
+EXTRAS = {
+    # ihoi_core.data: exact mesh SDF and winding numbers, Embree ray casting, quadric
+    # simplification (pure PyPI wheels, no Debian packages).
+    'data': ['libigl==2.6.3', 'embreex==4.4.0.post1', 'fast-simplification==0.2.0'],
+    # ihoi_core.evaluation: physics of the simulation-displacement metric (`ihoi eval-refine`).
+    'eval': ['pybullet==3.2.7'],
+    'test': ['pytest==8.3.3'],
+}
 
 setup(
     name=PACKAGE,
@@ -21,6 +31,7 @@ setup(
         (f'share/{PACKAGE}/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],  # the pinned runtime dependencies: requirements.txt
+    extras_require=EXTRAS,
     python_requires='>=3.10',
     zip_safe=False,
     maintainer='ihoi maintainers',
