@@ -1,11 +1,9 @@
 """The `data` subcommand: generate, preview, bench, demo-image.
 
-`register(subparsers)` is called by the project's `ihoi` CLI; `python -m ihoi_core.data.cli`
-runs the same commands on their own.
+`register(subparsers)` is called by the project's `ihoi` CLI (ihoi_core/cli.py).
 """
 from __future__ import annotations
 
-import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -115,13 +113,3 @@ def _demo(args) -> int:
           f"keypoint error {truth['mediapipe_keypoint_error_px']} px")
     return 0
 
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog='ihoi')
-    register(parser.add_subparsers(dest='command', required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == '__main__':
-    raise SystemExit(main())

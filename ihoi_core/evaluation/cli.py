@@ -1,9 +1,7 @@
-"""`ihoi eval`, `eval-refine`, `eval-refine-truth` and `eval-ceiling` (register() adds them to
-the top CLI's subparsers); `python -m ihoi_core.evaluation.cli` runs them alone."""
+"""`ihoi eval`, `eval-refine`, `eval-refine-truth` and `eval-ceiling`: register() adds them to
+the top CLI's subparsers (ihoi_core/cli.py)."""
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 from ihoi_core.sdf.config import replace_fields
@@ -33,8 +31,7 @@ def register(subparsers) -> None:
                    help='keep only the mesh pieces within this distance of the conditioning '
                    "hand, for every model (InferenceConfig.max_gap_to_hand_m; default: the "
                    'shipped setting)')
-    e.add_argument('--workers', type=int, default=1,
-                   help='processes scoring samples in parallel, one torch thread each')
+    _add_workers_argument(e)
     e.set_defaults(func=_eval)
 
     r = subparsers.add_parser('eval-refine', help='hand and object before/after test-time '
@@ -51,8 +48,7 @@ def register(subparsers) -> None:
                               'object: what the simulation metric can show (no network)')
     _add_report_arguments(t)
     _add_refine_arguments(t)
-    t.add_argument('--workers', type=int, default=1,
-                   help='processes running samples in parallel, one torch thread each')
+    _add_workers_argument(t)
     t.set_defaults(func=_eval_refine_truth)
 
     c = subparsers.add_parser('eval-ceiling', help="camera-frame scores of the true shape placed "
@@ -70,6 +66,12 @@ def _add_report_arguments(parser) -> None:
     parser.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
     parser.add_argument('--split', default='test', help='split to evaluate')
     parser.add_argument('-o', '--out', type=Path, required=True, help='report folder')
+
+
+def _add_workers_argument(parser) -> None:
+    """--workers of the commands that can spread their samples over processes."""
+    parser.add_argument('--workers', type=int, default=1,
+                        help='processes running samples in parallel, one torch thread each')
 
 
 def _add_refine_arguments(parser) -> None:
@@ -183,13 +185,3 @@ def _eval_ceiling(args) -> int:
     print((args.out / 'ceiling.md').read_text())
     return 0
 
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog='ihoi', description=__doc__.splitlines()[0])
-    register(parser.add_subparsers(dest='command', required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == '__main__':
-    sys.exit(main())

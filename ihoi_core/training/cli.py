@@ -1,9 +1,6 @@
-"""`ihoi train` (register() adds it to the top CLI's subparsers); `python -m ihoi_core.training.cli`
-runs it alone."""
+"""`ihoi train`: register() adds it to the top CLI's subparsers (ihoi_core/cli.py)."""
 from __future__ import annotations
 
-import argparse
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -50,13 +47,3 @@ def _train(args) -> int:
     print(f'weights: {args.out / "weights.pt"}; curves: {args.out / "loss_curves.png"}')
     return 0
 
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog='ihoi', description=__doc__.splitlines()[0])
-    register(parser.add_subparsers(dest='command', required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == '__main__':
-    sys.exit(main())
