@@ -1,14 +1,15 @@
 """The runtime never loads the research rooms: after the node has run one real frame (shipped
 weights, MediaPipe), no module of ihoi_core.data, .training or .evaluation is loaded, and none of
-the research-only dependencies (pybullet, Embree, libigl, fast-simplification)."""
+the research-only dependencies (pybullet, Embree, libigl, fast-simplification); and the `ihoi`
+command starts without those dependencies (a runtime install has no extras)."""
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-RESEARCH_MODULES = ('ihoi_core.data', 'ihoi_core.training', 'ihoi_core.evaluation', 'pybullet',
-                    'embreex', 'embree', 'pyembree', 'igl', 'fast_simplification')
+ROOMS = ('ihoi_core.data', 'ihoi_core.training', 'ihoi_core.evaluation')
+RESEARCH_PACKAGES = ('pybullet', 'embreex', 'embree', 'pyembree', 'igl', 'fast_simplification')
 
 # In a fresh interpreter: the node with its default parameters, one image of the shipped sample
 # through ROS (a probe publishes it, an in-process executor spins both), then sys.modules.
@@ -55,7 +56,7 @@ def test_one_frame_through_the_node_loads_no_research_module():
            'GLOG_minloglevel': '2', 'TF_CPP_MIN_LOG_LEVEL': '2'}
     domain_id = 100 + (os.getpid() + 37) % 100
     sample = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
-    out = subprocess.run([sys.executable, '-c', _SCRIPT, ','.join(RESEARCH_MODULES),
+    out = subprocess.run([sys.executable, '-c', _SCRIPT, ','.join(ROOMS + RESEARCH_PACKAGES),
                           str(domain_id), str(sample)], cwd=REPO, env=env, capture_output=True,
                          text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -65,3 +66,22 @@ def test_one_frame_through_the_node_loads_no_research_module():
     action, points = lines['object_mesh'].split(',')[0].split(':')
     assert int(action) == 0 and int(points) > 0, lines['object_mesh']
     assert lines['research'] == '', f"loaded by the runtime: {lines['research']}"
+
+
+def test_the_ihoi_command_starts_without_the_research_packages():
+    """A runtime install (requirements.txt, no extras) has none of them: the CLI must not need
+    them to start."""
+    script = f'''
+import sys
+class Absent:
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in {RESEARCH_PACKAGES!r}:
+            raise ImportError('not installed in this test: ' + name)
+sys.meta_path.insert(0, Absent())
+from ihoi_ros.cli import main
+main(['--help'])
+'''
+    out = subprocess.run([sys.executable, '-c', script], cwd=REPO, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert 'reconstruct' in out.stdout and 'bag' in out.stdout
