@@ -460,7 +460,7 @@ class _Run:
         self.summary.messages_copied += 1
 
     def _write_results(self, messages, timestamp_ns: int) -> None:
-        from rclpy.serialization import serialize_message
+        from ihoi_ros.cdr import serialize
         node = self.config.node_name
         for suffix, markers in (('hand_mesh', messages.other_hand_markers),
                                 ('object_mesh', messages.other_object_markers)):
@@ -469,7 +469,7 @@ class _Run:
         for field_name, topic, _ in self.out_topics:
             value = getattr(messages, field_name)
             if value is not None:
-                data = value if isinstance(value, bytes) else serialize_message(value)
+                data = value if isinstance(value, bytes) else serialize(value)
                 self.writer.write(topic, timestamp_ns, data)
 
     def finish(self) -> None:

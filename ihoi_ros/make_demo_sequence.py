@@ -121,10 +121,10 @@ def image_frames(paths: list[str], config: SequenceConfig
 def write_sequence(path: Path, frames: list[tuple[np.ndarray, CameraIntrinsics]],
                    config: SequenceConfig, storage: str = 'mcap') -> Path:
     """Record `frames` as a camera driver would; returns the bag written (file or folder)."""
-    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
     from ihoi_ros.bag_io import BagWriter
+    from ihoi_ros.cdr import serialize
     from ihoi_ros.compressed_image import rgb_to_compressed_fields
     from ihoi_ros.image_conversion import rgb_to_image_fields
     path = Path(path)
@@ -155,8 +155,8 @@ def write_sequence(path: Path, frames: list[tuple[np.ndarray, CameraIntrinsics]]
             else:
                 image = Image(**rgb_to_image_fields(frame))
             image.header = info.header
-            writer.write(CAMERA_INFO_TOPIC, stamp_ns, serialize_message(info))
-            writer.write(image_topic, stamp_ns + 1000, serialize_message(image))  # 1 us later
+            writer.write(CAMERA_INFO_TOPIC, stamp_ns, serialize(info))
+            writer.write(image_topic, stamp_ns + 1000, serialize(image))  # 1 us later
     finally:
         writer.close({'ihoi.tool': 'ihoi_ros.make_demo_sequence'})
     if bare_file:

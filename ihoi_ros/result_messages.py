@@ -4,7 +4,9 @@ Nothing published carries a NaN: a hand or mesh with non-finite values is droppe
 `ResultMessages.problems`) instead. Mesh markers are returned already serialized (CDR bytes, which
 `Publisher.publish` and rosbags writers take as they are): building a Marker's points one
 geometry_msgs/Point at a time costs about 140 ms for a 5k-triangle mesh on this machine, the byte
-splice below well under a millisecond.
+splice below well under a millisecond. rclpy's serialization of a Marker is exact (no stray bytes
+at the end, unlike a JointState's: see cdr.py), because its only sequence of 8-byte values,
+`points`, starts on an 8-byte boundary; the splice keeps it so.
 """
 from __future__ import annotations
 
