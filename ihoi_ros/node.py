@@ -17,6 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -180,8 +181,9 @@ class IhoiNode(Node):
         input_qos = qos_profile_sensor_data
         if self.settings.reliable_qos:
             input_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
-        image_sub = self.create_subscription(Image, self.settings.image_topic, self._on_image,
-                                             input_qos)
+        image_sub = self.create_subscription(
+            Image, self.settings.image_topic, self._on_image, input_qos,
+            event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_message_lost))
         if self.settings.camera_info_topic:
             self.create_subscription(CameraInfo, self.settings.camera_info_topic,
                                      self._on_camera_info, input_qos)
@@ -195,6 +197,10 @@ class IhoiNode(Node):
         self.stats.count('received')
         if self._queue.put((msg, time.perf_counter())):
             self.stats.count('dropped')
+
+    def _on_message_lost(self, status) -> None:
+        """Frames the middleware saw go missing in transport (/diagnostics: lost_total)."""
+        self.stats.count('lost', status.total_count_change)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         self._camera_info = msg

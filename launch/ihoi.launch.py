@@ -1,32 +1,51 @@
 """Start ihoi_node with config/ihoi.yaml (needs a ROS 2 install with launch_ros).
 
 ros2 launch ihoi_ros ihoi.launch.py image:=/camera/image_raw camera_info:=/camera/camera_info
+
+The node's process loads config/fastdds_large_data.xml (Fast DDS, 32 MB shared memory), so its
+large topics (~/debug_image) reach other processes: fastdds_profile:=FILE for another profile
+(default: $FASTRTPS_DEFAULT_PROFILES_FILE when set), fastdds_profile:='' for Fast DDS defaults.
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.substitutions import LaunchConfiguration
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration
 from launch_ros.actions import Node
+
+PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'  # read by Fast DDS when the node starts
+
+
+def _node(context):
+    profile = LaunchConfiguration('fastdds_profile').perform(context)
+    return [Node(
+        package='ihoi_ros',
+        executable='ihoi_node',
+        name='ihoi_node',
+        output='screen',
+        parameters=[LaunchConfiguration('params_file')],
+        remappings=[('image', LaunchConfiguration('image')),
+                    ('camera_info', LaunchConfiguration('camera_info'))],
+        additional_env={PROFILE_ENV: profile} if profile else {},
+    )]
 
 
 def generate_launch_description():
-    params_file = os.path.join(get_package_share_directory('ihoi_ros'), 'config', 'ihoi.yaml')
+    share = get_package_share_directory('ihoi_ros')
     return LaunchDescription([
         DeclareLaunchArgument('image', default_value='image',
                               description='sensor_msgs/Image topic to read'),
         DeclareLaunchArgument('camera_info', default_value='camera_info',
                               description='sensor_msgs/CameraInfo topic of that camera'),
-        DeclareLaunchArgument('params_file', default_value=params_file,
+        DeclareLaunchArgument('params_file',
+                              default_value=os.path.join(share, 'config', 'ihoi.yaml'),
                               description='YAML file with the ihoi_node parameters'),
-        Node(
-            package='ihoi_ros',
-            executable='ihoi_node',
-            name='ihoi_node',
-            output='screen',
-            parameters=[LaunchConfiguration('params_file')],
-            remappings=[('image', LaunchConfiguration('image')),
-                        ('camera_info', LaunchConfiguration('camera_info'))],
-        ),
+        DeclareLaunchArgument('fastdds_profile', default_value=EnvironmentVariable(
+                                  PROFILE_ENV, default_value=os.path.join(
+                                      share, 'config', 'fastdds_large_data.xml')),
+                              description="Fast DDS XML profile of the node's process (default: "
+                                          f'${PROFILE_ENV} if set, else the shipped one); '
+                                          "'' = Fast DDS defaults"),
+        OpaqueFunction(function=_node),
     ])

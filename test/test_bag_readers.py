@@ -1,4 +1,4 @@
-"""Every bag we write reads back, message by message, with rosbags' strict reader and with rclpy."""
+"""Every bag we write reads back, message by message, with rosbags' strict reader and rclpy."""
 import os
 from pathlib import Path
 
