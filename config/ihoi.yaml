@@ -3,6 +3,7 @@
 ihoi_node:
   ros__parameters:
     image_topic: image  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
+    image_transport: raw  # raw = Image; compressed = CompressedImage on <image_topic>/compressed
     camera_info_topic: camera_info  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy below
     hand: all  # which hands get an object: all (each its own), largest, right or left
     max_hands: 2  # hands MediaPipe looks for per frame (1 for a single operator)

@@ -23,7 +23,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.validate_topic_name import validate_topic_name
-from sensor_msgs.msg import CameraInfo, Image, JointState
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from visualization_msgs.msg import Marker
 
 from ihoi_core.object_loading import MESH_RESOLUTIONS, load_object_model, resolve_checkpoint
@@ -31,12 +31,14 @@ from ihoi_core.overlay import draw_overlay
 from ihoi_core.pipeline import HAND_CHOICES
 from ihoi_core.refine import RefineConfig
 from ihoi_core.types import InputError
+from ihoi_ros.compressed_image import compressed_image_to_rgb
 from ihoi_ros.image_conversion import (DEFAULT_MAX_IMAGE_PIXELS, camera_info_to_intrinsics,
                                        fallback_intrinsics, image_to_rgb)
 from ihoi_ros.result_messages import SIDES, ResultMessages, result_messages
 from ihoi_ros.worker import LatestFrameQueue, StageStats, ThrottledWarnings, window_summary
 
 SHUTDOWN_TIMEOUT_S = 2.0  # the worker is joined within this on destroy_node()
+IMAGE_TRANSPORTS = ('raw', 'compressed')  # image_transport's names for Image and CompressedImage
 # Per side (~/left/..., ~/right/...): (ResultMessages field after '<side>_', topic, type)
 SIDE_TOPICS = (('joint_state', 'hand_joint_states', JointState),
                ('keypoints', 'hand_keypoints', PoseArray),
@@ -48,6 +50,7 @@ class NodeSettings:
     """The node's parameters; each field is a ROS parameter of the same name and default."""
 
     image_topic: str = 'image'  # sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8 or mono8
+    image_transport: str = 'raw'  # raw, or compressed: CompressedImage on <image_topic>/compressed
     camera_info_topic: str = 'camera_info'  # sensor_msgs/CameraInfo; '' = use fx, fy, cx, cy
     hand: str = 'all'  # which hands get an object: all, largest, right or left
     max_hands: int = 2  # hands MediaPipe looks for per frame
@@ -74,6 +77,11 @@ DESCRIPTORS = {  # name: ParameterDescriptor; read_only where a runtime change c
     'image_topic': ParameterDescriptor(
         description='Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)',
         read_only=True),
+    'image_transport': ParameterDescriptor(
+        description="How the images arrive, in image_transport's names: raw (sensor_msgs/Image "
+                    'on image_topic) or compressed (sensor_msgs/CompressedImage, jpeg or png, '
+                    'on <image_topic>/compressed)',
+        additional_constraints=f'one of {", ".join(IMAGE_TRANSPORTS)}', read_only=True),
     'camera_info_topic': ParameterDescriptor(
         description="Input sensor_msgs/CameraInfo topic; '' = use the fx, fy, cx, cy parameters",
         read_only=True),
@@ -181,8 +189,12 @@ class IhoiNode(Node):
         input_qos = qos_profile_sensor_data
         if self.settings.reliable_qos:
             input_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        image_type, image_topic = Image, self.settings.image_topic
+        if self.settings.image_transport == 'compressed':  # remapped first, as image_transport
+            image_type = CompressedImage
+            image_topic = f'{self.resolve_topic_name(image_topic)}/compressed'
         image_sub = self.create_subscription(
-            Image, self.settings.image_topic, self._on_image, input_qos,
+            image_type, image_topic, self._on_image, input_qos,
             event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_message_lost))
         if self.settings.camera_info_topic:
             self.create_subscription(CameraInfo, self.settings.camera_info_topic,
@@ -193,7 +205,7 @@ class IhoiNode(Node):
         self.get_logger().info(f'listening on {image_sub.topic_name}, publishing on '
                                f'{self.get_fully_qualified_name()}/*')
 
-    def _on_image(self, msg: Image) -> None:
+    def _on_image(self, msg: Image | CompressedImage) -> None:
         self.stats.count('received')
         if self._queue.put((msg, time.perf_counter())):
             self.stats.count('dropped')
@@ -217,12 +229,13 @@ class IhoiNode(Node):
                 self.get_logger().debug(traceback.format_exc())
                 self._warn(f'frame skipped, processing failed: {type(error).__name__}: {error}')
 
-    def _process(self, msg: Image, received_s: float) -> None:
+    def _process(self, msg: Image | CompressedImage, received_s: float) -> None:
         """Run the pipeline on one frame and publish; a bad frame is skipped with a warning."""
         settings, start_s = self.settings, time.perf_counter()
         timings_ms = {'queue_wait': (start_s - received_s) * 1e3}
+        to_rgb = compressed_image_to_rgb if isinstance(msg, CompressedImage) else image_to_rgb
         try:
-            image_rgb = image_to_rgb(msg, settings.max_image_pixels)
+            image_rgb = to_rgb(msg, settings.max_image_pixels)
             intrinsics = self._intrinsics(settings, image_rgb.shape[1], image_rgb.shape[0])
             timings_ms['convert'] = (time.perf_counter() - start_s) * 1e3
             result = self.pipeline(image_rgb, intrinsics)
@@ -345,6 +358,8 @@ def parameter_problem(name: str, value) -> str:
             validate_topic_name(value)
         except Exception as error:  # noqa: BLE001 (rclpy raises its own exception types)
             return f'invalid topic name {value!r}: {error}'
+    if name == 'image_transport' and value not in IMAGE_TRANSPORTS:
+        return f'must be one of {", ".join(IMAGE_TRANSPORTS)}, got {value!r}'
     if name == 'hand' and value not in HAND_CHOICES:
         return f'must be one of {", ".join(HAND_CHOICES)}, got {value!r}'
     if name in ('fx', 'fy', 'cx', 'cy', 'diagnostics_period_s') and value != value:
