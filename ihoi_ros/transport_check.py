@@ -25,6 +25,7 @@ from pathlib import Path
 PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'  # Fast DDS 2.x reads its XML profiles from here
 PUBLISHERS = ('reliable', 'best_effort')
 NODES = ('best_effort', 'reliable')  # the node's image subscription
+TRANSPORTS = ('raw', 'compressed')  # rgb8 Images, or jpeg CompressedImages on TOPIC/compressed
 TOPIC = '/transport_check/image'
 _COUNTERS = ('received', 'processed', 'dropped', 'bad', 'errors', 'lost')
 _GRACE_S = 1.5  # after the publisher sees the node: the node's side of discovery completes
@@ -48,6 +49,7 @@ class Case:
     publisher: str = 'best_effort'  # the publisher's reliability: reliable or best_effort
     node: str = 'best_effort'  # the node's subscription reliability
     profile: bool = False  # the publisher process loads the large-data profile
+    transport: str = 'raw'  # raw or compressed (jpeg, quality 90)
     frames: int = 20
     rate_hz: float = 10.0
 
@@ -74,7 +76,7 @@ class Outcome:
         return (self.processed + self.dropped) / self.sent if self.sent else 0.0
 
 
-def node_command(node: str, topic: str = TOPIC) -> list[str]:
+def node_command(node: str, transport: str = 'raw', topic: str = TOPIC) -> list[str]:
     """`python -m ihoi_ros.node` with hands only, one hand, no debug image, fast diagnostics.
 
     Both spellings of the subscription QoS are passed (an undeclared override is ignored).
@@ -82,7 +84,7 @@ def node_command(node: str, topic: str = TOPIC) -> list[str]:
     reliable = node == 'reliable'
     params = {'checkpoint': 'none', 'image_topic': topic, 'camera_info_topic': "''",
               'max_hands': '1', 'publish_debug_image': 'false', 'diagnostics_period_s': '0.5',
-              'reliable_qos': str(reliable).lower(), 'qos': node}
+              'reliable_qos': str(reliable).lower(), 'qos': node, 'image_transport': transport}
     return [sys.executable, '-m', 'ihoi_ros.node', '--ros-args',
             *[arg for name, value in params.items() for arg in ('-p', f'{name}:={value}')]]
 
@@ -96,22 +98,25 @@ def run_cases(cases: list[Case], node_profile: Path | None = None, domain_id: in
     domain_id = 100 + os.getpid() % 100 if domain_id is None else domain_id
     outcomes = {}
     for node in NODES:
-        todo = [case for case in cases if case.node == node]
-        if todo:
-            for case, outcome in zip(todo, _run_node_cases(node, todo, node_profile, domain_id,
-                                                          log)):
-                outcomes[case] = outcome
+        for transport in TRANSPORTS:
+            todo = [case for case in cases if (case.node, case.transport) == (node, transport)]
+            if todo:
+                for case, outcome in zip(todo, _run_node_cases(todo, node_profile, domain_id,
+                                                              log)):
+                    outcomes[case] = outcome
     return [outcomes[case] for case in cases]
 
 
-def _run_node_cases(node: str, cases: list[Case], node_profile: Path | None, domain_id: int,
+def _run_node_cases(cases: list[Case], node_profile: Path | None, domain_id: int,
                     log) -> list[Outcome]:
+    """`cases` (all with one node QoS and transport) against one node process."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     env.pop(PROFILE_ENV, None)
     if node_profile is not None:
         env[PROFILE_ENV] = str(node_profile)
     with tempfile.TemporaryFile('w+') as node_log:
-        process = subprocess.Popen(node_command(node), env=env, stdout=node_log,
+        process = subprocess.Popen(node_command(cases[0].node, cases[0].transport), env=env,
+                                   stdout=node_log,
                                    stderr=subprocess.STDOUT)
         try:
             outcomes = []
@@ -160,8 +165,9 @@ def publish(case: Case, connect_timeout_s: float = 30.0, settle_timeout_s: float
     from rclpy.duration import Duration
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import Image
+    from sensor_msgs.msg import CompressedImage, Image
 
+    from ihoi_ros.compressed_image import rgb_to_compressed_fields
     from ihoi_ros.image_conversion import rgb_to_image_fields
     rclpy.init()
     node = rclpy.create_node('ihoi_transport_check')
@@ -185,14 +191,19 @@ def publish(case: Case, connect_timeout_s: float = 30.0, settle_timeout_s: float
                    ReliabilityPolicy.BEST_EFFORT)
     try:
         node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
-        publisher = node.create_publisher(Image, TOPIC, QoSProfile(depth=5,
-                                                                   reliability=reliability))
-        message = Image(**rgb_to_image_fields(camera_frame(case.width, case.height)))
+        frame_rgb = camera_frame(case.width, case.height)
+        if case.transport == 'compressed':
+            topic, message = f'{TOPIC}/compressed', CompressedImage(
+                **rgb_to_compressed_fields(frame_rgb, 'jpeg', 90))
+        else:
+            topic, message = TOPIC, Image(**rgb_to_image_fields(frame_rgb))
+        publisher = node.create_publisher(type(message), topic,
+                                          QoSProfile(depth=5, reliability=reliability))
         message.header.frame_id = 'transport_check'
         deadline = time.monotonic() + connect_timeout_s
         while not (publisher.get_subscription_count() and totals):
             if time.monotonic() > deadline:
-                return _failed(f'no node on {TOPIC} within {connect_timeout_s:g} s (a '
+                return _failed(f'no node on {topic} within {connect_timeout_s:g} s (a '
                                'reliable publisher does not match a best-effort subscription '
                                'the other way round: check the QoS)')
             spin_for(0.1)
@@ -245,7 +256,8 @@ def camera_frame(width: int, height: int):
     return np.ascontiguousarray(cv2.resize(image, (width, height))[:, :, ::-1])
 
 
-HEADER = (f'{"size":>9}  {"publisher":<11} {"node sub":<11} {"profile":<7} {"sent":>4} '
+HEADER = (f'{"size":>9} {"images":<10} {"publisher":<11} {"node sub":<11} {"profile":<7} '
+          f'{"sent":>4} '
           f'{"received":>8} {"processed":>9} {"dropped":>7} {"lost unseen":>11} '
           f'{"lost events":>11}')
 
@@ -253,25 +265,28 @@ HEADER = (f'{"size":>9}  {"publisher":<11} {"node sub":<11} {"profile":<7} {"sen
 def format_row(outcome: Outcome) -> str:
     case = outcome.case
     if outcome.error:
-        return f'{case.width}x{case.height}  {case.publisher:<11} {case.node:<11}: ' \
+        return f'{case.width}x{case.height} {case.transport} {case.publisher} {case.node}: ' \
                f'{outcome.error}'
-    return (f'{f"{case.width}x{case.height}":>9}  {case.publisher:<11} {case.node:<11} '
+    return (f'{f"{case.width}x{case.height}":>9} {case.transport:<10} {case.publisher:<11} '
+            f'{case.node:<11} '
             f'{"on" if case.profile else "off":<7} {outcome.sent:>4} {outcome.received:>8} '
             f'{outcome.processed:>9} {outcome.dropped:>7} {outcome.lost_unseen:>11} '
             f'{outcome.lost_events:>11}')
 
 
 def all_cases(sizes: list[tuple[int, int]], publishers: list[str], profiles: list[bool],
-              frames: int, rate_hz: float) -> list[Case]:
-    """Every size x publisher x profile; a reliable publisher also against a reliable node."""
+              transports: list[str], frames: int, rate_hz: float) -> list[Case]:
+    """Every transport x size x publisher x profile; a reliable publisher also against a
+    reliable node."""
     cases = []
-    for width, height in sizes:
-        for publisher in publishers:
-            nodes = ['best_effort'] + (['reliable'] if publisher == 'reliable' else [])
-            for node in nodes:
-                for profile in profiles:
-                    cases.append(Case(width, height, publisher, node, profile, frames,
-                                      rate_hz))
+    for transport in transports:
+        for width, height in sizes:
+            for publisher in publishers:
+                nodes = ['best_effort'] + (['reliable'] if publisher == 'reliable' else [])
+                for node in nodes:
+                    for profile in profiles:
+                        cases.append(Case(width, height, publisher, node, profile, transport,
+                                          frames, rate_hz))
     return cases
 
 
@@ -281,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--sizes', nargs='+', default=['1280x720', '1920x1080'],
                         help='WIDTHxHEIGHT of the rgb8 frames')
     parser.add_argument('--publishers', nargs='+', choices=PUBLISHERS, default=list(PUBLISHERS))
+    parser.add_argument('--transports', nargs='+', choices=TRANSPORTS, default=['raw'],
+                        help='raw rgb8 Images and/or jpeg CompressedImages (image_transport '
+                             'compressed)')
     parser.add_argument('--profile', choices=('both', 'on', 'off'), default='both',
                         help="the large-data profile in the publisher's process")
     parser.add_argument('--node-profile', default='large_data',
@@ -296,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     sizes = [tuple(int(v) for v in size.lower().split('x')) for size in args.sizes]
     profiles = {'both': [False, True], 'on': [True], 'off': [False]}[args.profile]
-    cases = all_cases(sizes, args.publishers, profiles, args.frames, args.rate)
+    cases = all_cases(sizes, args.publishers, profiles, args.transports, args.frames,
+                      args.rate)
     node_profile = {'large_data': large_data_profile(), 'none': None}.get(
         args.node_profile, Path(args.node_profile))
     print(f'{len(cases)} cases, {args.frames} frames each at {args.rate:g} Hz; node profile: '
