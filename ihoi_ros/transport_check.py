@@ -1,11 +1,15 @@
 """Large camera images from another process: how many reach ihoi_node, and how many are lost.
 
-    python -m ihoi_ros.transport_check                       # the full table (about 2 minutes)
+    python -m ihoi_ros.transport_check                       # raw 720p and 1080p, 12 cases
     python -m ihoi_ros.transport_check --sizes 1280x720 --publishers best_effort --frames 20
+    python -m ihoi_ros.transport_check --transports compressed     # jpeg CompressedImages
+    python -m ihoi_ros.transport_check --profile off --node-profile config/fastdds_udp_input.xml
 
 Starts `python -m ihoi_ros.node` (hands only, no debug image, /diagnostics every 0.5 s) in one
-process and, per case, a publisher of rgb8 Images in another, with or without the Fast DDS
-large-data profile (config/fastdds_large_data.xml) in the publisher's environment. Per case it
+process and, per case, a publisher of rgb8 Images (or jpeg CompressedImages) in another, with or
+without the Fast DDS large-data profile (config/fastdds_large_data.xml) in the publisher's
+environment. The node's process gets that profile too unless --node-profile says otherwise (the
+launch file's default). A case takes about 8 s (50 frames at 10 Hz). Per case it
 prints the frames sent and, from the node's /diagnostics totals, the frames the node received,
 processed and dropped from its latest-frame queue, the frames lost unseen (sent - received) and
 the message-lost events the node's subscription reported.
@@ -28,6 +32,7 @@ NODES = ('best_effort', 'reliable')  # the node's image subscription
 TRANSPORTS = ('raw', 'compressed')  # rgb8 Images, or jpeg CompressedImages on TOPIC/compressed
 TOPIC = '/transport_check/image'
 _COUNTERS = ('received', 'processed', 'dropped', 'bad', 'errors', 'lost')
+NODE_NAME = f'ihoi_transport_check_{os.getpid()}'  # whose /diagnostics count (not another's)
 _GRACE_S = 1.5  # after the publisher sees the node: the node's side of discovery completes
 
 
@@ -85,7 +90,7 @@ def node_command(node: str, transport: str = 'raw', topic: str = TOPIC) -> list[
     params = {'checkpoint': 'none', 'image_topic': topic, 'camera_info_topic': "''",
               'max_hands': '1', 'publish_debug_image': 'false', 'diagnostics_period_s': '0.5',
               'reliable_qos': str(reliable).lower(), 'qos': node, 'image_transport': transport}
-    return [sys.executable, '-m', 'ihoi_ros.node', '--ros-args',
+    return [sys.executable, '-m', 'ihoi_ros.node', '--ros-args', '-r', f'__node:={NODE_NAME}',
             *[arg for name, value in params.items() for arg in ('-p', f'{name}:={value}')]]
 
 
@@ -95,7 +100,7 @@ def run_cases(cases: list[Case], node_profile: Path | None = None, domain_id: in
 
     `node_profile`: the Fast DDS profile file of the node's process (None: Fast DDS defaults).
     """
-    domain_id = 100 + os.getpid() % 100 if domain_id is None else domain_id
+    domain_id = 1 + os.getpid() % 49 if domain_id is None else domain_id
     outcomes = {}
     for node in NODES:
         for transport in TRANSPORTS:
@@ -146,7 +151,7 @@ def publish_in_process(case: Case, domain_id: int, timeout_s: float = 60.0) -> O
     if case.profile:
         env[PROFILE_ENV] = str(large_data_profile())
     command = [sys.executable, '-m', 'ihoi_ros.transport_check', '--publish',
-               json.dumps(asdict(case))]
+               json.dumps(asdict(case)), '--node-name', NODE_NAME]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=timeout_s)
     lines = [line for line in done.stdout.splitlines() if line.startswith('{')]
     if done.returncode != 0 or not lines:
@@ -154,7 +159,8 @@ def publish_in_process(case: Case, domain_id: int, timeout_s: float = 60.0) -> O
     return Outcome(case=case, **json.loads(lines[-1]))
 
 
-def publish(case: Case, connect_timeout_s: float = 30.0, settle_timeout_s: float = 10.0) -> dict:
+def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
+            settle_timeout_s: float = 10.0) -> dict:
     """The publisher's side of a case (this process): send the frames, read the node's totals.
 
     Returns Outcome's fields but `case`: the node's counters are the change of its /diagnostics
@@ -177,7 +183,7 @@ def publish(case: Case, connect_timeout_s: float = 30.0, settle_timeout_s: float
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:
-            if status.name.endswith(': pipeline'):
+            if status.name == f'{node_name}: pipeline':
                 values = {kv.key: kv.value for kv in status.values}
                 totals.append((time.monotonic(), {c: int(values.get(f'{c}_total', 0))
                                                   for c in _COUNTERS}))
@@ -308,9 +314,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--rate', type=float, default=10.0, help='Hz')
     parser.add_argument('--json', default='', help='also write the outcomes to this file')
     parser.add_argument('--publish', default='', help=argparse.SUPPRESS)  # one case's publisher
+    parser.add_argument('--node-name', default='', help=argparse.SUPPRESS)  # ... of this node
     args = parser.parse_args(argv)
     if args.publish:
-        print(json.dumps(publish(Case(**json.loads(args.publish)))))
+        print(json.dumps(publish(Case(**json.loads(args.publish)), args.node_name)))
         return 0
     sizes = [tuple(int(v) for v in size.lower().split('x')) for size in args.sizes]
     profiles = {'both': [False, True], 'on': [True], 'off': [False]}[args.profile]

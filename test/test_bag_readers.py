@@ -17,11 +17,11 @@ from ihoi_ros.bag_play import message_class
 from ihoi_ros.bag_process import OUTPUT_TOPICS, BagProcessConfig, process_bag
 from ihoi_ros.cdr import exact_cdr, msgtype_of, serialize
 from ihoi_ros.demo import run_demo
-from ihoi_ros.make_demo_sequence import SequenceConfig, write_sequence
+from ihoi_ros.make_demo_sequence import DEMO_SEQUENCE, SequenceConfig, write_sequence
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_IMAGE = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
-DOMAIN_ID = 100 + os.getpid() % 50
+DOMAIN_ID = 200 + os.getpid() % 15
 SIZE = (320, 240)
 NODE = '/ihoi_node'
 FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], np.int32)
@@ -131,6 +131,12 @@ def test_a_demo_sequence_reads_with_rosbags_and_rclpy(tmp_path):
               for i in range(2)]
     messages = read_both_ways(write_sequence(tmp_path / 'seq', frames, config, 'sqlite3'))
     assert sorted(len(m) for m in messages.values()) == [2, 2]
+
+
+@pytest.mark.skipif(not DEMO_SEQUENCE.is_file(), reason='no bundled demo sequence')
+def test_the_bundled_demo_sequence_reads_with_rosbags_and_rclpy():
+    messages = read_both_ways(DEMO_SEQUENCE)
+    assert len(set(len(m) for m in messages.values())) == 1 and len(messages) == 2
 
 
 @pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason='no sample hand render')

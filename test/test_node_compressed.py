@@ -16,7 +16,7 @@ from ihoi_core.types import CameraIntrinsics, PipelineResult
 from ihoi_ros.compressed_image import rgb_to_compressed_fields
 from ihoi_ros.node import IhoiNode, StartupError
 
-DOMAIN_ID = 150 + os.getpid() % 50
+DOMAIN_ID = 215 + os.getpid() % 15
 TIMEOUT_S = 20.0
 
 
