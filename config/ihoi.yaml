@@ -5,6 +5,9 @@ ihoi_node:
   ros__parameters:
     # Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)
     image_topic: 'image'
+    # How images arrive, in image_transport's names: raw (Image on image_topic) or compressed
+    # (CompressedImage, jpeg or png, on <image_topic>/compressed) (one of raw, compressed)
+    image_transport: 'raw'
     # Input CameraInfo topic; '' = <image namespace>/camera_info; 'none' = use fx, fy, cx, cy. An
     # unusable one (K zero, NaN) is ignored with a warning
     camera_info_topic: ''

@@ -414,10 +414,10 @@ class _Run:
         self.summary.messages_copied += 1
 
     def _write_results(self, messages, timestamp_ns: int) -> None:
-        from rclpy.serialization import serialize_message
+        from ihoi_ros.cdr import serialize
         for topic, name in self.out_topics:
             for message in topic.messages_in(messages):  # in the node's publishing order
-                data = message if isinstance(message, bytes) else serialize_message(message)
+                data = message if isinstance(message, bytes) else serialize(message)
                 self.writer.write(name, timestamp_ns, data)
 
     def finish(self) -> None:

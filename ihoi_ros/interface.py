@@ -23,6 +23,7 @@ from ihoi_core.settings import HAND_CHOICES, PipelineSettings
 
 NODE_NAME = 'ihoi_node'
 QOS_CHOICES = ('auto', 'reliable', 'best_effort')
+IMAGE_TRANSPORTS = ('raw', 'compressed')  # image_transport's names for Image and CompressedImage
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,10 @@ class NodeSettings:
 
     image_topic: str = parameter(
         'image', 'Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)')
+    image_transport: str = parameter(
+        'raw', "How images arrive, in image_transport's names: raw (Image on image_topic) or "
+        'compressed (CompressedImage, jpeg or png, on <image_topic>/compressed)',
+        choices=IMAGE_TRANSPORTS)
     camera_info_topic: str = parameter(
         '', "Input CameraInfo topic; '' = <image namespace>/camera_info; 'none' = use fx, fy, "
         'cx, cy. An unusable one (K zero, NaN) is ignored with a warning')

@@ -17,16 +17,18 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from ihoi_core.overlay import draw_overlay
 from ihoi_core.settings import build_pipeline
 from ihoi_core.types import CameraIntrinsics, InputError
 from ihoi_ros.bag_play import message_class
+from ihoi_ros.compressed_image import compressed_image_to_rgb
 from ihoi_ros.image_conversion import camera_info_to_intrinsics, image_to_rgb
 from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETER_SPECS, PARAMETERS, NodeSettings,
                                 ParameterSpec, camera_info_topic_for, parameter_problem)
@@ -93,7 +95,7 @@ class IhoiNode(Node):
             self._qos_timer = self.create_timer(QOS_CHECK_PERIOD_S, self._match_image_publishers)
             self._match_image_publishers()  # nodes of this process are known already
         self.camera_info_topic = self.settings.camera_info_topic or camera_info_topic_for(
-            self._image_sub.topic_name)
+            self.resolve_topic_name(self.settings.image_topic))
         if self.camera_info_topic != 'none':
             camera_info_qos = (RELIABLE_INPUT_QOS if self.settings.qos == 'reliable'
                                else qos_profile_sensor_data)  # best-effort takes any publisher
@@ -106,8 +108,15 @@ class IhoiNode(Node):
                                f'{self.get_fully_qualified_name()}/*')
 
     def _subscribe_image(self, reliable: bool):
+        """The image subscription: Image, or CompressedImage on <remapped image>/compressed as
+        image_transport's `compressed`; lost messages are counted."""
         qos = RELIABLE_INPUT_QOS if reliable else qos_profile_sensor_data
-        return self.create_subscription(Image, self.settings.image_topic, self._on_image, qos)
+        image_type, topic = Image, self.settings.image_topic
+        if self.settings.image_transport == 'compressed':
+            image_type, topic = CompressedImage, f'{self.resolve_topic_name(topic)}/compressed'
+        return self.create_subscription(
+            image_type, topic, self._on_image, qos,
+            event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_message_lost))
 
     def _match_image_publishers(self) -> None:
         """qos auto: once the image topic has publishers, subscribe reliably if all of them are.
@@ -130,10 +139,14 @@ class IhoiNode(Node):
         """The reliability of the image subscription now."""
         return self._image_sub.qos_profile.reliability
 
-    def _on_image(self, msg: Image) -> None:
+    def _on_image(self, msg: Image | CompressedImage) -> None:
         self.stats.count('received')
         if self._queue.put((msg, time.perf_counter())):
             self.stats.count('dropped')
+
+    def _on_message_lost(self, status) -> None:
+        """Frames the middleware saw go missing in transport (/diagnostics: lost_total)."""
+        self.stats.count('lost', status.total_count_change)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
@@ -155,12 +168,13 @@ class IhoiNode(Node):
                 self.get_logger().debug(traceback.format_exc())
                 self._warn(f'frame skipped, processing failed: {type(error).__name__}: {error}')
 
-    def _process(self, msg: Image, received_s: float) -> None:
+    def _process(self, msg: Image | CompressedImage, received_s: float) -> None:
         """Run the pipeline on one frame and publish; a bad frame is skipped with a warning."""
         settings, start_s = self.settings, time.perf_counter()
         timings_ms = {'queue_wait': (start_s - received_s) * 1e3}
+        to_rgb = compressed_image_to_rgb if isinstance(msg, CompressedImage) else image_to_rgb
         try:
-            image_rgb = image_to_rgb(msg, settings.max_image_pixels)
+            image_rgb = to_rgb(msg, settings.max_image_pixels)
             intrinsics = self._intrinsics(settings, image_rgb.shape[1], image_rgb.shape[0])
             timings_ms['convert'] = (time.perf_counter() - start_s) * 1e3
             result = self.pipeline(image_rgb, intrinsics)

@@ -3,8 +3,10 @@
 Nothing published carries a NaN: a hand or mesh with non-finite values is dropped (and reported in
 `ResultMessages.problems`) instead. Mesh markers are returned already serialized (CDR bytes, which
 `Publisher.publish` and rosbags writers take as they are): building a Marker's points one
-geometry_msgs/Point at a time is far too slow for meshes of thousands of triangles; the byte
-splice below is not.
+geometry_msgs/Point at a time is far too slow for meshes of thousands of
+triangles; the byte splice below is not. rclpy's serialization of a Marker is exact (no stray bytes
+at the end, unlike a JointState's: see cdr.py), because its only sequence of 8-byte values,
+`points`, starts on an 8-byte boundary; the splice keeps it so.
 """
 from __future__ import annotations
 
