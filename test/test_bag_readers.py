@@ -14,7 +14,8 @@ from ihoi_core.image_io import read_image_rgb
 from ihoi_core.types import CameraIntrinsics, HandObject, HandResult, ObjectMesh, PipelineResult
 from ihoi_ros.bag_io import BagWriter, jazzy_typestore
 from ihoi_ros.bag_play import message_class
-from ihoi_ros.bag_process import OUTPUT_TOPICS, BagProcessConfig, process_bag
+from ihoi_ros.bag_process import BagProcessConfig, process_bag
+from ihoi_ros.interface import OUTPUT_TOPICS
 from ihoi_ros.cdr import exact_cdr, msgtype_of, serialize
 from ihoi_ros.demo import run_demo
 from ihoi_ros.make_demo_sequence import DEMO_SEQUENCE, SequenceConfig, write_sequence
@@ -116,7 +117,7 @@ def test_every_topic_of_an_ihoi_bag_output_reads_with_rosbags_and_rclpy(tmp_path
                                            storage=storage), _LeftAndRight())
     assert summary.status == 'complete', summary.error
     messages = read_both_ways(tmp_path / 'out')
-    expected = {f'{NODE}/{suffix}' for _, suffix, _ in OUTPUT_TOPICS}
+    expected = {f'{NODE}/{topic.name}' for topic in OUTPUT_TOPICS}
     assert expected <= set(messages)
     assert {topic: len(m) for topic, m in messages.items() if 'mesh' not in topic} == \
         {topic: 2 for topic in messages if 'mesh' not in topic}

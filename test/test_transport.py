@@ -80,6 +80,7 @@ def test_the_launch_file_passes_its_profile_to_the_node_only_when_given(monkeypa
                'launch.substitutions': {'EnvironmentVariable': _Recorded,
                                         'LaunchConfiguration': LaunchConfiguration},
                'launch_ros': {}, 'launch_ros.actions': {'Node': _Recorded},
+               'launch_ros.parameter_descriptions': {'ParameterValue': _Recorded},
                'ament_index_python.packages': {'get_package_share_directory':
                                                lambda package: f'/share/{package}'}}
     for name, attributes in modules.items():
@@ -94,5 +95,6 @@ def test_the_launch_file_passes_its_profile_to_the_node_only_when_given(monkeypa
     make_node = next(a for a in actions if 'function' in a.kwargs).kwargs['function']
     for profile, env in (('/p.xml', {'FASTRTPS_DEFAULT_PROFILES_FILE': '/p.xml'}), ('', {})):
         given['fastdds_profile'] = profile
+        given['params_file'] = '/share/ihoi_ros/config/ihoi.yaml'
         [node] = make_node(context=None)
         assert node.kwargs['additional_env'] == env
