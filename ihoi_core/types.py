@@ -5,6 +5,7 @@ Frames: `c_` camera optical frame (x right, y down, z forward, metres), `w_` a h
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -12,7 +13,27 @@ import numpy as np
 
 
 class InputError(ValueError):
-    """Bad input (image, intrinsics, message): the frame is skipped with this message."""
+    """Bad input (image, intrinsics, message): the frame is skipped with this message.
+
+    `kind` names the problem independently of the input's values (e.g. 'image encoding'), so
+    warnings can be rate-limited per kind; without one it is the place that raised the error
+    (file and line), which no input can vary either.
+    """
+
+    def __init__(self, message: str, kind: str = ''):
+        super().__init__(message)
+        if not kind:
+            caller = sys._getframe(1)
+            kind = f'{caller.f_code.co_filename}:{caller.f_lineno}'
+        self.kind = kind
+
+    @staticmethod
+    def quote(value, limit: int = 80) -> str:
+        """`value` for a message: repr'd (no raw newlines or control characters) and cut to
+        `limit` characters with an ellipsis, since it comes from the input."""
+        full = str(value)
+        text = repr(full[:limit])
+        return text if len(full) <= limit and len(text) <= limit else text[:limit - 1] + '…'
 
 
 @dataclass(frozen=True)

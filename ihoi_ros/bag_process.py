@@ -13,13 +13,14 @@ the output bag is closed properly, so it opens and holds those frames (its metad
 `ihoi.status: partial`). A frame that deserializes but cannot be used (unsupported encoding, an
 undecodable jpeg) also stops the run, unless `skip_bad_frames`, which writes DELETE markers for it
 and counts it. Re-running never resumes or appends: an existing output is refused unless
-`overwrite`, which deletes it first (and only what looks like this tool's output).
+`overwrite`, which deletes it first, and only when it is this tool's output and nothing else
+(`check_output`): the files it names, never a folder holding anything foreign.
 """
 from __future__ import annotations
 
 import json
 import posixpath
-import shutil
+import re
 import statistics
 import sys
 import time
@@ -49,7 +50,9 @@ OUTPUT_TOPICS = (
 )
 MESH_FORMATS = ('ply', 'glb')
 RUN_MARKER = 'run.json'  # written first into an export folder: marks it as this tool's
-_BAG_FILE_SUFFIXES = ('.db3', '.mcap', '.db3-journal', '.db3-wal', '.db3-shm', '.yaml', '.tmp')
+BAG_MARKER = ('ihoi.tool', 'ihoi bag')  # in an output bag's metadata.yaml custom_data
+_SQLITE_COMPANIONS = ('-journal', '-wal', '-shm')  # files SQLite may leave beside a .db3
+_FRAME_FILE = r'(hand|object)(_\d+)?\.(ply|glb)|result\.json|overlay\.png'  # per frame folder
 
 
 @dataclass(frozen=True)
@@ -195,33 +198,94 @@ def choose_topics(topics: dict, image_topic: str, camera_info_topic: str | None
     return image_topic, infos[0] if len(infos) == 1 else ''
 
 
-def check_output(path: Path, overwrite: bool, is_bag: bool, protect: Path) -> bool:
-    """Whether `path` must be deleted first; raises when it exists and may not be replaced.
+def check_output(path: Path, overwrite: bool, is_bag: bool, protect: Path) -> list[Path]:
+    """What to delete before writing `path`, deepest first ([] when it does not exist).
 
-    It may (with `overwrite`) when it is an empty folder or clearly this tool's output: a
-    rosbag2 folder holding only bag files, or an export folder with RUN_MARKER.
+    Raises when it exists and may not be replaced. With `overwrite` it may when it is an empty
+    folder or this tool's output and nothing else: a rosbag2 folder whose metadata.yaml carries
+    BAG_MARKER and which holds only the files that metadata.yaml names, or an export folder with
+    this tool's RUN_MARKER and only the files the exporter writes.
     """
-    if not path.exists():
-        return False
-    if path.is_dir() and not any(path.iterdir()):
-        return True  # an empty folder holds no earlier run
+    if not path.exists() and not path.is_symlink():
+        return []
     resolved, protected = path.resolve(), protect.resolve()
     if resolved == protected or resolved in protected.parents:
         raise ValueError(f'output {path} would overwrite the input {protect}')
+    if path.is_dir() and not path.is_symlink() and not any(path.iterdir()):
+        return [path]  # an empty folder holds no earlier run
     if not overwrite:
         raise FileExistsError(f'{path} exists; pass --overwrite to replace it (a run never '
                               'resumes or appends to an earlier one)')
-    if not path.is_dir():
+    if path.is_symlink() or not path.is_dir():
         raise FileExistsError(f'{path} exists and is not a folder; not deleting it')
-    if is_bag:
-        strangers = [p.name for p in path.iterdir() if not p.is_file()
-                     or not p.name.endswith(_BAG_FILE_SUFFIXES)]
-    else:
-        strangers = [] if (path / RUN_MARKER).is_file() else [f'no {RUN_MARKER}']
+    return (_our_bag_files if is_bag else _our_export_files)(path) + [path]
+
+
+def _our_bag_files(path: Path) -> list[Path]:
+    """The files of an earlier `ihoi bag` output bag; FileExistsError for anything else."""
+    from ruamel.yaml import YAML
+    key, value = BAG_MARKER
+    refusal = f'{path} is not an earlier ihoi bag output bag'
+    metadata = path / 'metadata.yaml'
+    if metadata.is_symlink() or not metadata.is_file():
+        raise FileExistsError(f'{refusal} (no metadata.yaml); not deleting it')
+    try:
+        info = YAML(typ='safe').load(metadata.read_text())['rosbag2_bagfile_information']
+        names = [str(name) for name in info['relative_file_paths']]
+        marker = (info.get('custom_data') or {}).get(key)
+    except Exception as error:  # noqa: BLE001 (any YAML, type or key error: not ours)
+        raise FileExistsError(f'{refusal} (its metadata.yaml cannot be read: '
+                              f'{type(error).__name__}); not deleting it') from None
+    if marker != value:
+        raise FileExistsError(f'{refusal} (its metadata.yaml has no custom_data {key}: '
+                              f'{value}); not deleting it')
+    allowed = {'metadata.yaml'} | {name + suffix for name in names
+                                   for suffix in ('', *_SQLITE_COMPANIONS)}
+    _refuse_strangers(path, allowed, refusal)
+    return sorted(path.iterdir())  # each one a plain file that metadata.yaml names
+
+
+def _our_export_files(path: Path) -> list[Path]:
+    """The files and frame folders of an earlier export folder; FileExistsError otherwise."""
+    refusal = f'{path} is not an earlier ihoi bag export folder'
+    marker = path / RUN_MARKER
+    if marker.is_symlink() or not marker.is_file():
+        raise FileExistsError(f'{refusal} (no {RUN_MARKER}); not deleting it')
+    try:
+        tool = json.loads(marker.read_text()).get('tool')
+    except Exception as error:  # noqa: BLE001 (not JSON, not a dict: not ours)
+        raise FileExistsError(f'{refusal} ({RUN_MARKER} cannot be read: '
+                              f'{type(error).__name__}); not deleting it') from None
+    if tool != 'ihoi bag':
+        raise FileExistsError(f'{refusal} ({RUN_MARKER} was not written by ihoi bag); not '
+                              'deleting it')
+    frames = [entry for entry in path.iterdir() if re.fullmatch(r'\d{6}', entry.name)
+              and entry.is_dir() and not entry.is_symlink()]
+    _refuse_strangers(path, {RUN_MARKER, 'summary.json', *(f.name for f in frames)}, refusal,
+                      folders={f.name for f in frames})
+    doomed = []
+    for frame in sorted(frames):
+        strangers = [entry.name for entry in frame.iterdir() if entry.is_symlink()
+                     or not entry.is_file() or not re.fullmatch(_FRAME_FILE, entry.name)]
+        if strangers:
+            raise FileExistsError(f'{refusal}: {frame.name}/ holds what it did not write '
+                                  f'({_names(strangers)}); not deleting it')
+        doomed += sorted(frame.iterdir()) + [frame]
+    return doomed + [path / name for name in (RUN_MARKER, 'summary.json')
+                     if (path / name).is_file()]
+
+
+def _refuse_strangers(path: Path, allowed: set[str], refusal: str, folders=frozenset()) -> None:
+    """FileExistsError when `path` holds an entry not in `allowed` (files, or `folders`)."""
+    strangers = [entry.name for entry in path.iterdir() if entry.name not in allowed
+                 or entry.is_symlink() or entry.is_dir() != (entry.name in folders)]
     if strangers:
-        raise FileExistsError(f'{path} does not look like an earlier ihoi bag output '
-                              f'({", ".join(strangers[:3])}); not deleting it')
-    return True
+        raise FileExistsError(f'{refusal}: it also holds {_names(strangers)}; not deleting it')
+
+
+def _names(names: list[str]) -> str:
+    shown = ', '.join(InputError.quote(name, 60) for name in sorted(names)[:3])
+    return shown + (f' and {len(names) - 3} more' if len(names) > 3 else '')
 
 
 class _FrameExporter:
@@ -327,11 +391,15 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
     image_topic, info_topic = choose_topics(topics, config.image_topic, config.camera_info_topic)
     output = Path(config.output)
     export_root = Path(config.export_dir) if config.export_dir else None
-    doomed = [path for path, is_bag in ((output, True), (export_root, False))
-              if path is not None and check_output(path, config.overwrite, is_bag,
-                                                   Path(config.input))]
-    for path in doomed:  # only once both outputs passed the checks
-        shutil.rmtree(path)
+    doomed = [doomed_path for path, is_bag in ((output, True), (export_root, False))
+              if path is not None
+              for doomed_path in check_output(path, config.overwrite, is_bag,
+                                              Path(config.input))]
+    for path in doomed:  # only once both outputs passed the checks; deepest first
+        if path.is_dir():
+            path.rmdir()
+        else:
+            path.unlink()
     summary = BagSummary(config.input, config.output, config.export_dir, image_topic, info_topic,
                          frames_total=topics[image_topic].count)
     summary.notes += [reader.recovery] if reader.recovery else []
@@ -475,7 +543,7 @@ class _Run:
     def finish(self) -> None:
         """Close the bag (metadata with the run's status) and write the export's summary."""
         summary = self.summary
-        self.writer.close({'ihoi.tool': 'ihoi bag', 'ihoi.input': str(self.config.input),
+        self.writer.close({BAG_MARKER[0]: BAG_MARKER[1], 'ihoi.input': str(self.config.input),
                            'ihoi.status': summary.status, 'ihoi.error': summary.error,
                            'ihoi.frames': str(summary.frames),
                            'ihoi.frames_with_hand': str(summary.with_hand)})

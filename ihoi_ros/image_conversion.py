@@ -30,24 +30,24 @@ def image_to_rgb(msg, max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> np.ndarray:
     encoding = str(msg.encoding)
     if encoding not in ENCODING_CHANNELS:
         bits = 'is_bigendian=1' if msg.is_bigendian else 'is_bigendian=0'
-        raise InputError(f"unsupported image encoding '{encoding}' ({bits}); supported: "
-                         f"{', '.join(ENCODING_CHANNELS)}")
+        raise InputError(f'unsupported image encoding {InputError.quote(encoding)} ({bits}); '
+                         f"supported: {', '.join(ENCODING_CHANNELS)}", 'image encoding')
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height <= 0 or width <= 0:
-        raise InputError(f'zero-size image: {width}x{height} pixels')
+        raise InputError(f'zero-size image: {width}x{height} pixels', 'image size')
     if height * width > max_pixels:
         raise InputError(f'image too large: {width}x{height} = {width * height} pixels exceeds '
-                         f'max_image_pixels={max_pixels}')
+                         f'max_image_pixels={max_pixels}', 'image size')
     channels = ENCODING_CHANNELS[encoding]
     row_bytes = width * channels
     if step < row_bytes:
         raise InputError(f'image step {step} is smaller than width x channels = {width} x '
-                         f'{channels} = {row_bytes} bytes ({encoding})')
+                         f'{channels} = {row_bytes} bytes ({encoding})', 'image step')
     data = _as_bytes_array(msg.data)
     if data.size != step * height:
         what = 'truncated' if data.size < step * height else 'oversized'
         raise InputError(f'{what} image data: {data.size} bytes, expected step x height = '
-                         f'{step} x {height} = {step * height}')
+                         f'{step} x {height} = {step * height}', 'image data size')
     pixels = data.reshape(height, step)[:, :row_bytes].reshape(height, width, channels)
     if encoding == 'rgb8':
         return np.array(pixels, order='C')  # a copy: the message's buffer may be reused
