@@ -79,7 +79,7 @@ class BagReader:
                 reader = Reader(candidate)
                 reader.open()
             except Exception as error:  # noqa: BLE001 (rosbags, apsw, yaml, OS errors alike)
-                errors.append(f'{candidate.name}: {error}')
+                errors.append(f'{candidate.name}: {error or type(error).__name__}')
                 continue
             self._reader = reader
             if errors:
@@ -104,9 +104,15 @@ class BagReader:
         scanner = {'.db3': _SqliteScan, '.mcap': _McapScan}.get(storage_file.suffix)
         if scanner is None:
             raise BagError(f'cannot open bag {self.path}: unknown storage {storage_file.suffix}')
-        self._scan = scanner(storage_file)
+        try:
+            self._scan = scanner(storage_file)
+        except BagError as error:
+            raise BagError(f'cannot open bag {self.path}: {error} (rosbags: {errors[-1]})'
+                           ) from None
+        damage = getattr(self._scan, 'damage', '')
         self.recovery = (f'{storage_file.name} cannot be opened normally ({errors[-1]}); '
-                         'reading it record by record up to the damage')
+                         'reading it record by record up to the damage'
+                         + (f' ({damage})' if damage else ''))
 
     @property
     def topics(self) -> dict[str, Topic]:
@@ -224,17 +230,23 @@ class _McapScan:
             self._file.close()
             raise BagError(f'bag {path} is empty') from None
         if self._buf[:8] != _MCAP_MAGIC:
+            magic = self._buf[:8].hex()
             self.close()
-            raise BagError(f'{path} is not an MCAP file (bad magic {self._buf[:8].hex()})')
+            raise BagError(f'{path} is not an MCAP file or is damaged at byte 0 (magic {magic}, '
+                           f'expected {_MCAP_MAGIC.hex()})')
         self._schemas: dict[int, tuple[str, str]] = {}
         self._channels: dict[int, Topic] = {}
         self.topics: dict[str, Topic] = {}
         self._counts: dict[str, int] = {}
+        self.damage = ''  # where the file breaks, '' when it reads to its end
         try:
             for topic, _, _ in self._records(with_data=False):
                 self._counts[topic.name] = self._counts.get(topic.name, 0) + 1
-        except _Damage:
-            pass
+        except _Damage as damage:
+            self.damage = str(damage)
+        if self.damage and not self.topics:
+            self.close()
+            raise BagError(f'{path} is damaged: {self.damage}; no topic could be read before it')
         self.topics = {name: _replace_count(topic, self._counts.get(name, 0))
                        for name, topic in self.topics.items()}
 
@@ -252,6 +264,11 @@ class _McapScan:
                 raise _Damage(f'the file ends inside a record header at byte {pos}')
             opcode, length = buf[pos], struct.unpack_from('<Q', buf, pos + 1)[0]
             start, end = pos + 9, pos + 9 + length
+            if pos == 8 and opcode != 0x01:
+                raise _Damage(f'the MCAP header record at byte 8 is damaged (opcode '
+                              f'0x{opcode:02X}, expected 0x01)')
+            if opcode == 0x00 or 0x10 <= opcode < 0x80:  # reserved: not a record start
+                raise _Damage(f'damaged record at byte {pos} (invalid opcode 0x{opcode:02X})')
             if opcode in (0x02, 0x0F):  # footer, data end: everything after is the summary
                 self.end_problem = 'the MCAP summary after the data is damaged'
                 return
@@ -259,7 +276,8 @@ class _McapScan:
                 if opcode == 0x06:
                     yield from self._chunk(start, size, with_data, truncated=True)
                 raise _Damage(f'the file ends inside a {_RECORD_NAMES.get(opcode, "record")} '
-                              f'record at byte {pos} ({size - start} of {length} bytes present)')
+                              f'record at byte {pos} ({size - start} of {length} bytes present: '
+                              'truncated, or its length is damaged)')
             if opcode == 0x06:
                 yield from self._chunk(start, end, with_data, truncated=False)
             else:
@@ -338,7 +356,7 @@ class _Damage(Exception):
     pass
 
 
-_RECORD_NAMES = {0x03: 'schema', 0x04: 'channel', 0x05: 'message', 0x06: 'chunk',
+_RECORD_NAMES = {0x01: 'header', 0x03: 'schema', 0x04: 'channel', 0x05: 'message', 0x06: 'chunk',
                  0x07: 'message index', 0x09: 'attachment'}
 
 
@@ -491,3 +509,34 @@ class BagWriter:
         for key, value in (custom_data or {}).items():
             self._writer.set_custom_data(key, str(value))
         self._writer.close()
+        if self.storage == 'mcap':
+            for storage_file in self.path.glob('*.mcap'):
+                write_mcap_chunk_crcs(storage_file)
+
+
+def write_mcap_chunk_crcs(path: Path) -> int:
+    """Write the CRC32 of each uncompressed chunk whose CRC field is 0; returns how many.
+
+    rosbags 0.11.9's MCAP writer has no option for checksums and writes 0 ("none") in every
+    chunk; its reader and `_McapScan` check a non-zero one, so byte flips in the messages are
+    then found. The field's place is fixed by the MCAP format (24 bytes into the chunk record).
+    """
+    updated = 0
+    with path.open('r+b') as file, mmap.mmap(file.fileno(), 0) as buf:
+        pos, size = 8, len(buf)
+        while pos + 9 <= size:
+            opcode, length = buf[pos], struct.unpack_from('<Q', buf, pos + 1)[0]
+            start = pos + 9
+            if opcode in (0x02, 0x0F) or start + length > size:  # the summary follows
+                break
+            if opcode == 0x06:
+                crc, name_len = struct.unpack_from('<II', buf, start + 24)
+                data_start = start + 32 + name_len + 8
+                data_len = struct.unpack_from('<Q', buf, data_start - 8)[0]
+                if crc == 0 and name_len == 0:  # no compression
+                    struct.pack_into('<I', buf, start + 24,
+                                     zlib.crc32(buf[data_start:data_start + data_len]))
+                    updated += 1
+            pos = start + length
+        buf.flush()
+    return updated
