@@ -6,6 +6,7 @@ messages (result_messages.py) and publishes them, each stamped with the input im
 """
 from __future__ import annotations
 
+import signal
 import sys
 import threading
 import time
@@ -209,7 +210,8 @@ class IhoiNode(Node):
             except Exception as error:  # noqa: BLE001 (one failing frame must not stop the node)
                 self.stats.count('errors')
                 self.get_logger().debug(traceback.format_exc())
-                self._warn(f'frame skipped, processing failed: {type(error).__name__}: {error}')
+                self._warn(f'frame skipped, processing failed: {type(error).__name__}: {error}',
+                           f'processing failed: {type(error).__name__}')
 
     def _process(self, msg: Image, received_s: float) -> None:
         """Run the pipeline on one frame and publish; a bad frame is skipped with a warning."""
@@ -222,7 +224,7 @@ class IhoiNode(Node):
             result = self.pipeline(image_rgb, intrinsics)
         except InputError as error:
             self.stats.count('bad')
-            self._warn(f'frame skipped: {error}')
+            self._warn(f'frame skipped: {error}', error.kind)
             return
         publish_start_s = time.perf_counter()
         overlay = None
@@ -272,8 +274,9 @@ class IhoiNode(Node):
                                        settings.cy)
         return None
 
-    def _warn(self, message: str) -> None:
-        text = self._warnings.filter(message)
+    def _warn(self, message: str, kind: str | None = None) -> None:
+        """Log a warning, rate-limited per `kind` (see ThrottledWarnings)."""
+        text = self._warnings.filter(message, kind)
         if text is not None:
             self.get_logger().warning(text)
 
@@ -378,12 +381,19 @@ def build_pipeline(settings: NodeSettings):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    # The executor exists before the node says it is listening: a Ctrl-C that arrives while
-    # rclpy.spin() would still be building one left a traceback from the half-built executor.
-    executor = SingleThreadedExecutor()
-    node = None
+    """Run the node until Ctrl-C or an external shutdown (exit code 0), 1 when it cannot start.
+
+    A Ctrl-C at any moment exits without a traceback: during the imports (see
+    ihoi_ros/__init__.py), rclpy.init, the node's construction, spin, or the shutdown, which a
+    second Ctrl-C does not cut short (the worker is joined within SHUTDOWN_TIMEOUT_S).
+    """
+    executor = node = None
     try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # KeyboardInterrupt from here
+        rclpy.init(args=args)
+        # The executor exists before the node says it is listening: a Ctrl-C while rclpy.spin()
+        # would still be building one left a traceback from the half-built executor.
+        executor = SingleThreadedExecutor()
         node = IhoiNode()
         executor.add_node(node)
         executor.spin()
@@ -393,10 +403,13 @@ def main(args=None) -> int:
         rclpy.logging.get_logger('ihoi_node').error(str(error))
         return 1
     finally:
-        executor.shutdown()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # rclpy's shutdown restored the old handler
     return 0
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import re
 import threading
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 
 import numpy as np
 
@@ -50,31 +50,54 @@ class LatestFrameQueue:
 
 
 class ThrottledWarnings:
-    """Lets a warning through at most once per `period_s` per kind of problem.
+    """Lets a warning through at most once per `period_s` per kind of problem, at most
+    `max_per_period` of all kinds together, each cut to `max_chars`: a bounded log whatever the
+    input.
 
-    The kind is the message with its numbers blanked, so 'truncated image data: 10 bytes' and
-    '...: 12 bytes' count as one problem while a different problem still gets its own warning.
+    The kind is what the caller passes (e.g. `InputError.kind`, which no input value changes);
+    without one it is the message's first `_KIND_CHARS` characters with numbers and quoted text
+    blanked, so 'truncated image data: 10 bytes' and '...: 12 bytes' are one problem.
     """
 
-    def __init__(self, period_s: float = 5.0, clock=time.monotonic):
+    def __init__(self, period_s: float = 5.0, clock=time.monotonic, max_per_period: int = 10,
+                 max_chars: int = 400):
         self._period_s = period_s
         self._clock = clock
-        self._last_s: dict[str, float] = {}
-        self._suppressed: dict[str, int] = defaultdict(int)
+        self._max_per_period = max_per_period
+        self._max_chars = max_chars
+        self._last_s: dict[str, float] = {}  # kind -> when it was last let through
+        self._suppressed: dict[str, int] = defaultdict(int)  # held back since then
+        self._recent: deque[float] = deque()  # when the warnings of the last period went out
 
-    def filter(self, message: str) -> str | None:
+    def filter(self, message: str, kind: str | None = None) -> str | None:
         """The text to log now (with how many were held back), or None to stay quiet."""
-        kind = re.sub(r'[-+]?\d[\d.e+-]*', '#', message)
+        kind = kind or problem_kind(message)
         now = self._clock()
-        if now - self._last_s.get(kind, -np.inf) < self._period_s:
-            self._suppressed[kind] += 1
+        while self._recent and now - self._recent[0] >= self._period_s:
+            self._recent.popleft()
+        if (now - self._last_s.get(kind, -np.inf) < self._period_s
+                or len(self._recent) >= self._max_per_period):
+            if kind in self._last_s or len(self._suppressed) < 256:  # bounded memory
+                self._suppressed[kind] += 1
             return None
-        if len(self._last_s) > 256:  # bounded memory under an endless variety of problems
-            self._last_s.clear()
-            self._suppressed.clear()
+        if len(self._last_s) > 256:  # forget kinds quiet for a period: bounded memory
+            for stale in [k for k, t in self._last_s.items() if now - t >= self._period_s]:
+                del self._last_s[stale]
         self._last_s[kind] = now
+        self._recent.append(now)
         held_back = self._suppressed.pop(kind, 0)
+        if len(message) > self._max_chars:
+            message = message[:self._max_chars - 1] + '\u2026'
         return message + (f' ({held_back} similar since the last warning)' if held_back else '')
+
+
+_KIND_CHARS = 60
+
+
+def problem_kind(message: str) -> str:
+    """A message's kind when none is given: its start, with numbers and quoted text blanked."""
+    text = re.sub(r"'[^']*'?|\"[^\"]*\"?", "'*'", message[:4 * _KIND_CHARS])
+    return re.sub(r'[-+]?\d[\d.e+-]*', '#', text)[:_KIND_CHARS]
 
 
 class StageStats:
