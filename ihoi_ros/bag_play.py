@@ -15,6 +15,7 @@ import time
 from typing import Callable
 
 from ihoi_ros.bag_io import BagError, BagMessage, BagReader
+from ihoi_ros.worker import ThrottledWarnings
 
 COMPRESSED_TYPE = 'sensor_msgs/msg/CompressedImage'
 
@@ -68,6 +69,7 @@ class BagPlayer:
                 self._image_publishers[name] = node.create_publisher(
                     Image, decompressed_topic(name), qos)
         self.published = 0
+        self._warnings = ThrottledWarnings()
 
     def wait_for_subscribers(self, timeout_s: float, topics: list[str] | None = None,
                              grace_s: float | None = None) -> list[str]:
@@ -133,14 +135,23 @@ class BagPlayer:
             from ihoi_core.types import InputError
             from ihoi_ros.compressed_image import compressed_image_to_rgb
             from ihoi_ros.image_conversion import rgb_to_image_fields
-            compressed = deserialize_message(message.data, CompressedImage)
             try:
+                compressed = deserialize_message(message.data, CompressedImage)
                 image_rgb = compressed_image_to_rgb(compressed)
             except InputError as error:
-                self.node.get_logger().warning(f'{name}: not decompressed: {error}')
+                self._warn(f'{name}: not decompressed: {error}', error.kind)
+                return
+            except Exception as error:  # noqa: BLE001 (rclpy raises its own deserialize errors)
+                self._warn(f'{name}: not decompressed: message {message.index + 1} does not '
+                           f'deserialize: {type(error).__name__}', 'compressed image cdr')
                 return
             self._image_publishers[name].publish(
                 Image(header=compressed.header, **rgb_to_image_fields(image_rgb)))
+
+    def _warn(self, message: str, kind: str) -> None:
+        text = self._warnings.filter(message, kind)
+        if text is not None:
+            self.node.get_logger().warning(text)
 
     def close(self) -> None:
         self.reader.close()
