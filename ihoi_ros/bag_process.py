@@ -225,7 +225,7 @@ def _our_bag_files(path: Path) -> list[Path]:
     """The files of an earlier `ihoi bag` output bag; FileExistsError for anything else."""
     from ruamel.yaml import YAML
     key, value = BAG_MARKER
-    refusal = f'{path} is not an earlier ihoi bag output bag'
+    refusal = f'{path} is not an earlier ihoi bag output'
     metadata = path / 'metadata.yaml'
     if metadata.is_symlink() or not metadata.is_file():
         raise FileExistsError(f'{refusal} (no metadata.yaml); not deleting it')
@@ -241,13 +241,13 @@ def _our_bag_files(path: Path) -> list[Path]:
                               f'{value}); not deleting it')
     allowed = {'metadata.yaml'} | {name + suffix for name in names
                                    for suffix in ('', *_SQLITE_COMPANIONS)}
-    _refuse_strangers(path, allowed, refusal)
+    _refuse_strangers(path, allowed, 'ihoi bag output')
     return sorted(path.iterdir())  # each one a plain file that metadata.yaml names
 
 
 def _our_export_files(path: Path) -> list[Path]:
     """The files and frame folders of an earlier export folder; FileExistsError otherwise."""
-    refusal = f'{path} is not an earlier ihoi bag export folder'
+    refusal = f'{path} is not an earlier ihoi bag --export folder'
     marker = path / RUN_MARKER
     if marker.is_symlink() or not marker.is_file():
         raise FileExistsError(f'{refusal} (no {RUN_MARKER}); not deleting it')
@@ -261,26 +261,28 @@ def _our_export_files(path: Path) -> list[Path]:
                               'deleting it')
     frames = [entry for entry in path.iterdir() if re.fullmatch(r'\d{6}', entry.name)
               and entry.is_dir() and not entry.is_symlink()]
-    _refuse_strangers(path, {RUN_MARKER, 'summary.json', *(f.name for f in frames)}, refusal,
-                      folders={f.name for f in frames})
+    _refuse_strangers(path, {RUN_MARKER, 'summary.json', *(f.name for f in frames)},
+                      'ihoi bag --export folder', folders={f.name for f in frames})
     doomed = []
     for frame in sorted(frames):
         strangers = [entry.name for entry in frame.iterdir() if entry.is_symlink()
                      or not entry.is_file() or not re.fullmatch(_FRAME_FILE, entry.name)]
         if strangers:
-            raise FileExistsError(f'{refusal}: {frame.name}/ holds what it did not write '
-                                  f'({_names(strangers)}); not deleting it')
+            raise FileExistsError(f'{path} holds more than an earlier ihoi bag --export folder: '
+                                  f'{frame.name}/ also holds {_names(strangers)}; not deleting '
+                                  'it')
         doomed += sorted(frame.iterdir()) + [frame]
     return doomed + [path / name for name in (RUN_MARKER, 'summary.json')
                      if (path / name).is_file()]
 
 
-def _refuse_strangers(path: Path, allowed: set[str], refusal: str, folders=frozenset()) -> None:
+def _refuse_strangers(path: Path, allowed: set[str], what: str, folders=frozenset()) -> None:
     """FileExistsError when `path` holds an entry not in `allowed` (files, or `folders`)."""
     strangers = [entry.name for entry in path.iterdir() if entry.name not in allowed
                  or entry.is_symlink() or entry.is_dir() != (entry.name in folders)]
     if strangers:
-        raise FileExistsError(f'{refusal}: it also holds {_names(strangers)}; not deleting it')
+        raise FileExistsError(f'{path} holds more than an earlier {what}: also '
+                              f'{_names(strangers)}; not deleting it')
 
 
 def _names(names: list[str]) -> str:
