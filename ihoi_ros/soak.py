@@ -184,6 +184,9 @@ def figures(args, seconds: float, image_rgb, feeder: Feeder, totals, rss_samples
     per_minute = [sum(1 for t, _ in feeder.warnings if m * 60 <= t < (m + 1) * 60)
                   for m in range(minutes)]
     return {
+        'command': 'python -m ihoi_ros.soak ' + ' '.join(sys.argv[1:]),
+        'load_average_at_end': [round(v, 2) for v in os.getloadavg()],
+        'cpu_count': os.cpu_count(),
         'image': str(args.image), 'image_size': list(image_rgb.shape[1::-1]),
         'seconds': seconds, 'rate_hz': args.rate, 'invalid_every': args.invalid_every,
         'invalid_kinds': list(INVALID_KINDS), 'window_s': round(window_s, 1),

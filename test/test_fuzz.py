@@ -247,6 +247,8 @@ def test_fuzzed_arrays_at_the_pipeline_give_a_result_or_one_input_error(pipeline
         shape = tuple(int(rng.choice([0, 1, 3, 4, 31, 100000])) for _ in
                       range(int(rng.integers(1, 5))))
         dtype = rng.choice([np.uint8, np.uint16, np.float32, np.bool_, np.int64])
+        if np.prod(shape, dtype=float) > 1e15:  # beyond what numpy can describe
+            shape = (100000, 100000, 3)
         image = np.broadcast_to(np.zeros((), dtype), shape)  # no memory for the huge ones
         if rng.random() < 0.1:
             image = image.tolist() if image.size < 100 else 'not an image'
