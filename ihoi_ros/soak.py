@@ -35,7 +35,8 @@ from ihoi_core.types import InputError
 from ihoi_ros.image_conversion import rgb_to_image_fields
 from ihoi_ros.node import IhoiNode, StartupError
 
-DEFAULT_IMAGE = Path(__file__).resolve().parents[1] / 'ihoi_core' / 'assets' / 'sample_hand.png'
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_IMAGE = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
 WARM_UP_S = 5.0  # first seconds left out of the 'first' figures (model loading, caches)
 INVALID_KINDS = ('encoding', 'truncated', 'zero size', 'huge', 'short step')
 
@@ -98,7 +99,7 @@ class Feeder:
         self.warnings: list[tuple[float, int]] = []  # (seconds since start, characters)
         self.published = self.published_invalid = self.with_hand = 0
         self.start_s = time.perf_counter()
-        self.node.create_timer(1.0 / rate_hz, self._publish)
+        self.timer = self.node.create_timer(1.0 / rate_hz, self._publish)
 
     def _publish(self) -> None:
         self.published += 1
@@ -156,7 +157,8 @@ def run(args) -> dict:
             if elapsed_s >= next_sample_s:
                 rss_samples.append((elapsed_s, rss_mb()))
                 next_sample_s += 1.0
-        for _ in range(20):  # the last answers and /rosout lines still on their way
+        feeder.timer.cancel()
+        for _ in range(20):  # the last frames, answers and /rosout lines still on their way
             executor.spin_once(timeout_sec=0.05)
     finally:
         executor.shutdown()
@@ -187,7 +189,7 @@ def figures(args, seconds: float, image_rgb, feeder: Feeder, totals, rss_samples
         'command': 'python -m ihoi_ros.soak ' + ' '.join(sys.argv[1:]),
         'load_average_at_end': [round(v, 2) for v in os.getloadavg()],
         'cpu_count': os.cpu_count(),
-        'image': str(args.image), 'image_size': list(image_rgb.shape[1::-1]),
+        'image': _shown(Path(args.image)), 'image_size': list(image_rgb.shape[1::-1]),
         'seconds': seconds, 'rate_hz': args.rate, 'invalid_every': args.invalid_every,
         'invalid_kinds': list(INVALID_KINDS), 'window_s': round(window_s, 1),
         'warm_up_s': WARM_UP_S,
@@ -208,6 +210,14 @@ def figures(args, seconds: float, image_rgb, feeder: Feeder, totals, rss_samples
         'latency_first': percentiles(first_ms), 'latency_last': percentiles(last_ms),
         'shutdown_s': round(shutdown_s, 3), 'worker_joined': worker_joined,
     }
+
+
+def _shown(path: Path) -> str:
+    """`path` relative to the repository when inside it (records stay machine-independent)."""
+    try:
+        return str(path.resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
 
 
 def main(argv: list[str] | None = None) -> int:

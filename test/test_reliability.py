@@ -324,3 +324,25 @@ def test_mcap_chunks_carry_checksums_that_find_a_flipped_byte(tmp_path, mcap_bag
     mcap_bag.write_bytes(bytes(data))
     with BagReader(tmp_path / 'in') as reader, pytest.raises(BagError, match='checksum'):
         list(reader.messages())
+
+
+# --- the soak command -------------------------------------------------------------------------
+
+def test_soak_reports_every_figure_for_a_mixed_stream(tmp_path, capsys):
+    import json
+
+    from ihoi_ros.soak import main
+    out = tmp_path / 'soak.json'
+    assert main(['--minutes', '0.15', '--checkpoint', 'none', '--json', str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures['frames_published'] == figures['frames_received'] > 0
+    assert figures['frames_lost'] == 0 and figures['frames_failed'] == 0
+    assert 0 < figures['frames_published_invalid'] < figures['frames_published']
+    assert figures['frames_processed'] > 0 and figures['processed_hz'] > 0
+    assert figures['frames_bad'] > 0 and 0 < figures['warnings'] == sum(
+        figures['warnings_per_minute'])
+    assert figures['warning_chars_max'] < 500
+    assert figures['rss_mb_first'] > 0 and figures['rss_mb_last'] > 0
+    assert figures['worker_joined'] and figures['shutdown_s'] >= 0
+    assert {'frames_dropped', 'rss_growth_percent', 'latency_first', 'latency_last'} <= \
+        set(figures)
