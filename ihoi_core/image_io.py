@@ -70,10 +70,10 @@ def read_image_rgb(path: str, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarra
 
 def _check_pixels(width: int, height: int, max_pixels: int, what: str) -> None:
     if width <= 0 or height <= 0:
-        raise InputError(f'{what}: zero-size image {width}x{height}', 'image size')
+        raise InputError(f'{what}: zero-size image {width}x{height}', 'zero-size image')
     if width * height > max_pixels:
         raise InputError(f'{what}: image too large: {width}x{height} = {width * height} pixels '
-                         f'exceeds the limit of {max_pixels} pixels', 'image size')
+                         f'exceeds the limit of {max_pixels} pixels', 'image too large')
 
 
 def _png_size(view: memoryview) -> tuple[int, int]:

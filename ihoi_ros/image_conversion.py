@@ -34,10 +34,10 @@ def image_to_rgb(msg, max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> np.ndarray:
                          f"supported: {', '.join(ENCODING_CHANNELS)}", 'image encoding')
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height <= 0 or width <= 0:
-        raise InputError(f'zero-size image: {width}x{height} pixels', 'image size')
+        raise InputError(f'zero-size image: {width}x{height} pixels', 'zero-size image')
     if height * width > max_pixels:
         raise InputError(f'image too large: {width}x{height} = {width * height} pixels exceeds '
-                         f'max_image_pixels={max_pixels}', 'image size')
+                         f'max_image_pixels={max_pixels}', 'image too large')
     channels = ENCODING_CHANNELS[encoding]
     row_bytes = width * channels
     if step < row_bytes:

@@ -163,7 +163,7 @@ def test_a_bomb_is_refused_from_its_header_before_decoding(monkeypatch, data, cl
     monkeypatch.setattr(cv2, 'imdecode', no_decoding)
     with pytest.raises(InputError, match=f'too large: {claimed}') as refusal:
         decode_image_rgb(data)
-    assert refusal.value.kind == 'image size'
+    assert refusal.value.kind == 'image too large'
     message = SimpleNamespace(format='png' if data.startswith(b'\x89PNG') else 'jpeg', data=data)
     with pytest.raises(InputError, match=f'too large: {claimed}'):
         compressed_image_to_rgb(message)
