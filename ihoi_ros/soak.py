@@ -1,4 +1,4 @@
-"""Soak test: the node with the real pipeline under a mixed valid and invalid stream, in one process.
+"""Soak test: the node with the real pipeline under a mixed valid and invalid image stream.
 
     python -m ihoi_ros.soak --minutes 10 --json docs/eval/soak_600s.json
 
