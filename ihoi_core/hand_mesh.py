@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from skimage import measure
 
-from ihoi_core.hand_model import (FINGERS, NUM_JOINTS, PARENTS, TIP_JOINTS, forward_kinematics,
+from ihoi_core.hand_model import (FINGERS, NUM_JOINTS, TIP_JOINTS, forward_kinematics,
                                   forward_kinematics_np)
 
 _PALM_CENTER = np.array([0.047, -0.004, -0.001])

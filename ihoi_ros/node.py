@@ -7,6 +7,7 @@ Topics and parameters are declared in interface.py.
 """
 from __future__ import annotations
 
+import signal
 import sys
 import threading
 import time
@@ -166,7 +167,8 @@ class IhoiNode(Node):
             except Exception as error:  # noqa: BLE001 (one failing frame must not stop the node)
                 self.stats.count('errors')
                 self.get_logger().debug(traceback.format_exc())
-                self._warn(f'frame skipped, processing failed: {type(error).__name__}: {error}')
+                self._warn(f'frame skipped, processing failed: {type(error).__name__}: {error}',
+                           f'processing failed: {type(error).__name__}')
 
     def _process(self, msg: Image | CompressedImage, received_s: float) -> None:
         """Run the pipeline on one frame and publish; a bad frame is skipped with a warning."""
@@ -180,7 +182,7 @@ class IhoiNode(Node):
             result = self.pipeline(image_rgb, intrinsics)
         except InputError as error:
             self.stats.count('bad')
-            self._warn(f'frame skipped: {error}')
+            self._warn(f'frame skipped: {error}', error.kind)
             return
         publish_start_s = time.perf_counter()
         overlay = None
@@ -214,8 +216,9 @@ class IhoiNode(Node):
         return CameraIntrinsics.from_values(width, height, settings.fx, settings.fy,
                                             settings.cx, settings.cy)
 
-    def _warn(self, message: str) -> None:
-        text = self._warnings.filter(message)
+    def _warn(self, message: str, kind: str | None = None) -> None:
+        """Log a warning, rate-limited per `kind` (see ThrottledWarnings)."""
+        text = self._warnings.filter(message, kind)
         if text is not None:
             self.get_logger().warning(text)
 
@@ -227,7 +230,8 @@ class IhoiNode(Node):
         status = DiagnosticStatus(name=f'{self.get_name()}: pipeline', hardware_id='ihoi',
                                   level=DiagnosticStatus.OK, message=line.split(';')[0],
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
-        if counts.get('bad') or counts.get('errors') or not counts.get('received'):
+        if (counts.get('bad') or counts.get('errors') or counts.get('lost')
+                or not counts.get('received')):
             status.level = DiagnosticStatus.WARN
         diagnostics = DiagnosticArray(status=[status])
         diagnostics.header.stamp = self.get_clock().now().to_msg()  # not derived from an image
@@ -280,12 +284,19 @@ def start_pipeline(settings: NodeSettings):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    # The executor exists before the node says it is listening: a Ctrl-C that arrives while
-    # rclpy.spin() would still be building one left a traceback from the half-built executor.
-    executor = SingleThreadedExecutor()
-    node = None
+    """Run the node until Ctrl-C or an external shutdown (exit code 0), 1 when it cannot start.
+
+    A Ctrl-C at any moment exits without a traceback: during the imports (see
+    ihoi_ros/__init__.py), rclpy.init, the node's construction, spin, or the shutdown, which a
+    second Ctrl-C does not cut short (the worker is joined within SHUTDOWN_TIMEOUT_S).
+    """
+    executor = node = None
     try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # KeyboardInterrupt from here
+        rclpy.init(args=args)
+        # The executor exists before the node says it is listening: a Ctrl-C while rclpy.spin()
+        # would still be building one left a traceback from the half-built executor.
+        executor = SingleThreadedExecutor()
         node = IhoiNode()
         executor.add_node(node)
         executor.spin()
@@ -295,10 +306,13 @@ def main(args=None) -> int:
         rclpy.logging.get_logger('ihoi_node').error(str(error))
         return 1
     finally:
-        executor.shutdown()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # rclpy's shutdown restored the old handler
     return 0
 
 

@@ -1,8 +1,8 @@
 """Throughput and latency figures of the SDF model (printed, not asserted).
 
-`python -m ihoi_core.evaluation.bench train` measures training iterations per second of candidate sizes
-on synthetic tensors; `... query` the per-point query cost; `... latency --weights W --data D`
-the object stage per image (crop + encode, coarse-to-fine queries, marching cubes) on a split.
+`python -m ihoi_core.evaluation.bench train` measures training iterations per second of
+candidate sizes on synthetic tensors; `... query` the per-point query cost;
+`... latency --weights W --data D` the object stage per image (crop + encode, coarse-to-fine queries, marching cubes) on a split.
 They report wall-clock and process CPU time, since other processes on a shared machine inflate
 wall-clock time.
 """

@@ -22,8 +22,8 @@ import numpy as np
 
 from ihoi_core.sdf.hand_view import Pose
 from ihoi_core.evaluation.eval_data import EvalSample, load_eval_samples, random_subset
-from ihoi_core.evaluation.evaluate import (CONDITIONS, SURFACE_POINTS, _noise_model, bootstrap_mean,
-                                    condition_pose)
+from ihoi_core.evaluation.evaluate import (SURFACE_POINTS, _noise_model, bootstrap_mean,
+                                           condition_pose)
 from ihoi_core.evaluation.metrics import point_metrics
 from ihoi_core.evaluation.noise import PoseNoise
 

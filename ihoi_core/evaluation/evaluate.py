@@ -240,7 +240,7 @@ def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], s
     """Run every split and condition, write report.json, report.md, robustness.png and the
     contact sheets into out_dir; returns the report."""
     from ihoi_core.evaluation.report import (write_contact_sheet, write_markdown,
-                                      write_robustness_plot)
+                                             write_robustness_plot)
     out_dir.mkdir(parents=True, exist_ok=True)
     report = {'data': str(data_dir), 'seed': seed, 'methods': list(models) + [BASELINE],
               'splits': {}}

@@ -17,12 +17,10 @@ import torch
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.geometry import axis_angle_to_matrix_np, invert_transform
-from ihoi_core.hand_model import forward_kinematics
 from ihoi_core.sdf.config import AugmentConfig
-from ihoi_core.sdf.crop import box_around, crop_image, crop_intrinsics, project
-from ihoi_core.training.losses import Batch
-from ihoi_core.sdf.hand_view import Pose, hand_crop, model_keypoints_c, model_keypoints_uv
+from ihoi_core.sdf.hand_view import Pose, hand_crop, model_keypoints_uv
 from ihoi_core.sdf.network import HandCondition
+from ihoi_core.training.losses import Batch
 
 
 @dataclass

@@ -20,18 +20,18 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from visualization_msgs.msg import Marker
 
+from ros_testing import DOMAIN_ID
 from ihoi_core.hand_model import ARTICULATION_NAMES
 from ihoi_core.types import CameraIntrinsics, HandObject, HandResult, PipelineResult
 from ihoi_ros.interface import NodeSettings
 from ihoi_ros.node import IhoiNode, StartupError, start_pipeline
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE_IMAGE = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
-DOMAIN_ID = 100 + os.getpid() % 100
 TIMEOUT_S = 20.0
 OUTPUTS = {'joint_states': (JointState, 'hand_joint_states'),
            'keypoints': (PoseArray, 'hand_keypoints'),
@@ -107,14 +107,6 @@ class Probe:
                 and self.info_pub.get_subscription_count() > 0
                 and all(s.get_publisher_count() > 0 for s in self.subscriptions))
 
-
-@pytest.fixture
-def context(monkeypatch):
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def spin_until(executor, condition, timeout_s=TIMEOUT_S) -> bool:

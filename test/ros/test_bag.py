@@ -21,21 +21,21 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker
 
+from ros_testing import DOMAIN_ID
 from ihoi_core.hand_model import ARTICULATION_NAMES
 from ihoi_core.image_io import read_image_rgb
 from ihoi_core.pipeline import Pipeline
 from ihoi_core.types import CameraIntrinsics, InputError, ObjectMesh, PipelineResult
-from ihoi_ros.bag_io import BagError, BagReader, BagWriter, jazzy_typestore, type_hash
+from ihoi_ros.bag_io import BagError, BagReader, BagWriter, jazzy_typestore
 from ihoi_ros.bag_play import BagPlayer
 from ihoi_ros.bag_process import BagProcessConfig, process_bag
 from ihoi_ros.compressed_image import compressed_image_to_rgb, rgb_to_compressed_fields
 from ihoi_ros.demo import cdr_header_stamp, marker_action, run_demo
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEV_IMAGES = REPO.parent / 'shared' / 'dev_images'
 SAMPLE_IMAGE = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
 DEV_PHOTO = DEV_IMAGES / 'ihoi_demo_test.jpg'
-DOMAIN_ID = 150 + os.getpid() % 50
 SIZE = (320, 240)  # width, height of the test frames
 START_NS = 1_700_000_000 * 10**9
 IMAGE_TOPIC = '/cam/image_raw'
@@ -418,14 +418,6 @@ def test_topic_choice_errors_name_the_candidates(tmp_path):
                                      image_topic='/notes'), _NoHands())
     assert not (tmp_path / 'out').exists()
 
-
-@pytest.fixture
-def context(monkeypatch):
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 class _Recording(_NoHands):

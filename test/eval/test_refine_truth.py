@@ -9,7 +9,7 @@ from ihoi_core.refine import RefineConfig
 from ihoi_core.evaluation.eval_data import load_eval_samples
 from ihoi_core.evaluation.evaluate import _noise_model
 from ihoi_core.evaluation.refine_truth import (HANDS, evaluate_refinement_truth, hull_sdf,
-                                        truth_record)
+                                               truth_record)
 from sdf_fakes import write_fake_dataset
 
 

@@ -59,7 +59,9 @@ def test_stage_stats_window_percentiles_and_reset():
 
 def test_window_summary_names_every_count():
     line, values = window_summary({'detect': (12.0, 15.0, 3)}, {'received': 30, 'dropped': 27,
-                                                                'processed': 3}, 5.0)
-    assert line.startswith('30 received, 3 processed (0.6 Hz), 27 dropped, 0 bad, 0 failed')
+                                                                'processed': 3, 'lost': 4}, 5.0)
+    assert line.startswith('30 received, 3 processed (0.6 Hz), 27 dropped, 4 lost in transport, '
+                           '0 bad, 0 failed')
+    assert values['lost_in_window'] == '4'
     assert 'detect 12/15' in line and '0 with a hand, 0 object meshes' in line
     assert values['detect_ms_p90'] == '15.0' and values['bad_in_window'] == '0'

@@ -1,5 +1,4 @@
 """The live node on image_transport's `compressed` stream: sensor_msgs/CompressedImage in."""
-import os
 import time
 
 import cv2
@@ -16,7 +15,6 @@ from ihoi_core.types import CameraIntrinsics, PipelineResult
 from ihoi_ros.compressed_image import rgb_to_compressed_fields
 from ihoi_ros.node import IhoiNode, StartupError
 
-DOMAIN_ID = 215 + os.getpid() % 15
 TIMEOUT_S = 20.0
 
 
@@ -33,14 +31,6 @@ class _Recording:
         h, w = image_rgb.shape[:2]
         return PipelineResult(intrinsics or CameraIntrinsics.default_for(w, h))
 
-
-@pytest.fixture
-def context(monkeypatch):
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def spin_until(executor, condition, timeout_s=TIMEOUT_S) -> bool:

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ROOMS = ('ihoi_core.data', 'ihoi_core.training', 'ihoi_core.evaluation')
 RESEARCH_PACKAGES = ('pybullet', 'embreex', 'embree', 'pyembree', 'igl', 'fast_simplification')
 

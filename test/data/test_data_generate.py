@@ -76,7 +76,7 @@ def test_same_seed_same_bytes_and_resume(tmp_path):
 
 def test_committed_fixture_reads_and_is_consistent():
     from pathlib import Path
-    folder = Path(__file__).parent / 'fixtures' / 'grasps_tiny'
+    folder = Path(__file__).parents[1] / 'fixtures' / 'grasps_tiny'
     manifest = json.loads((folder / 'manifest.json').read_text())
     total = 0
     for split, entry in manifest['splits'].items():

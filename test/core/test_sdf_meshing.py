@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from ihoi_core.sdf.meshing import (dense_grid, marching_cubes, mesh_sdf, sparse_grid,
-                                  update_grid)
+                                   update_grid)
 
 CENTRE = np.array([0.1, -0.05, 0.07])
 

@@ -20,7 +20,7 @@ from ihoi_ros.cdr import exact_cdr, msgtype_of, serialize
 from ihoi_ros.demo import run_demo
 from ihoi_ros.make_demo_sequence import DEMO_SEQUENCE, SequenceConfig, write_sequence
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE_IMAGE = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
 DOMAIN_ID = 200 + os.getpid() % 15
 SIZE = (320, 240)

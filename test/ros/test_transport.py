@@ -15,7 +15,7 @@ import pytest
 from ihoi_ros.transport_check import Case, large_data_profile, run_cases
 
 DOMAIN_ID = 50 + os.getpid() % 50
-LAUNCH_FILE = Path(__file__).resolve().parents[1] / 'launch' / 'ihoi.launch.py'
+LAUNCH_FILE = Path(__file__).resolve().parents[2] / 'launch' / 'ihoi.launch.py'
 
 
 @pytest.fixture(scope='module')

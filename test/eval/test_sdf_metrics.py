@@ -6,7 +6,7 @@ import trimesh
 from ihoi_core.evaluation.baseline import primitive_mesh
 from ihoi_core.sdf.hand_view import Pose
 from ihoi_core.evaluation.metrics import (chamfer_mm, fscore, intersection_volume_cm3,
-                                   nearest_distances, point_metrics, sample_surface, solid_voxels)
+                                          nearest_distances, point_metrics, sample_surface, solid_voxels)
 
 
 def _sphere_points(rng, count, radius, centre=(0.0, 0.0, 0.0)):

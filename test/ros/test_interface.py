@@ -12,7 +12,7 @@ from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETERS, README_TABLES, NodeSe
                                 camera_info_topic_for, parameter_problem, parameters_yaml,
                                 readme_block, readme_table_span, with_readme_tables)
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_committed_yaml_is_the_generated_one():
