@@ -10,9 +10,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ihoi_core.settings import DEFAULT_MAX_IMAGE_PIXELS
 from ihoi_core.types import InputError
 
-DEFAULT_MAX_PIXELS = 4096 * 4096  # as PipelineConfig.max_image_pixels
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 JPEG_MAGIC = b'\xff\xd8\xff'
 # JPEG frame headers (SOF0-SOF15 less DHT 0xC4, JPG 0xC8 and DAC 0xCC) hold height and width.
@@ -32,7 +32,7 @@ def encoded_size(data) -> tuple[str, int, int] | None:
     return None
 
 
-def decode_image_rgb(data, max_pixels: int = DEFAULT_MAX_PIXELS, what: str = 'image'
+def decode_image_rgb(data, max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS, what: str = 'image'
                      ) -> np.ndarray:
     """Encoded bytes (bytes or a uint8 array) -> (H, W, 3) uint8 RGB.
 
@@ -61,7 +61,7 @@ def decode_image_rgb(data, max_pixels: int = DEFAULT_MAX_PIXELS, what: str = 'im
     return np.ascontiguousarray(image_bgr[:, :, ::-1])
 
 
-def read_image_rgb(path: str, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+def read_image_rgb(path: str, max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> np.ndarray:
     """Read an image file as (H, W, 3) uint8 RGB; InputError if it cannot be decoded or is
     larger than `max_pixels`, OSError if it cannot be read."""
     data = np.fromfile(path, np.uint8)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ihoi_core.settings import DEFAULT_MAX_IMAGE_PIXELS
 from ihoi_core.types import CameraIntrinsics, InputError
 
 # Encodings of 8 bits per channel: channels and the channel order that gives RGB. For one-byte
@@ -16,7 +17,6 @@ from ihoi_core.types import CameraIntrinsics, InputError
 ENCODING_CHANNELS = {'rgb8': 3, 'bgr8': 3, 'rgba8': 4, 'bgra8': 4, 'mono8': 1}
 _TO_RGB = {'bgr8': cv2.COLOR_BGR2RGB, 'rgba8': cv2.COLOR_RGBA2RGB, 'bgra8': cv2.COLOR_BGRA2RGB,
            'mono8': cv2.COLOR_GRAY2RGB}  # cv2: 10x faster than numpy's channel shuffles
-DEFAULT_MAX_IMAGE_PIXELS = 4096 * 4096  # larger frames are refused before touching their data
 
 
 def image_to_rgb(msg, max_pixels: int = DEFAULT_MAX_IMAGE_PIXELS) -> np.ndarray:
