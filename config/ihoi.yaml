@@ -5,10 +5,10 @@ ihoi_node:
   ros__parameters:
     # Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)
     image_topic: 'image'
-    # How images arrive, in image_transport's names: raw (Image on image_topic) or compressed
-    # (CompressedImage, jpeg or png, on <image_topic>/compressed) (one of raw, compressed)
+    # raw (Image on image_topic) or compressed (CompressedImage on <image_topic>/compressed);
+    # image_transport's names, jpeg or png (one of raw, compressed)
     image_transport: 'raw'
-    # Input CameraInfo topic; '' = <image namespace>/camera_info; 'none' = use fx, fy, cx, cy. An
+    # Input CameraInfo topic ('' = <image namespace>/camera_info); 'none' = use fx, fy, cx, cy. An
     # unusable one (K zero, NaN) is ignored with a warning
     camera_info_topic: ''
     # Input reliability: auto = as the image publishers (reliable if all are), reliable or
@@ -32,7 +32,7 @@ ihoi_node:
     cx: 0.0
     # Principal point y, pixels (as fx); 0 = the image centre (0 to 100000; dynamic)
     cy: 0.0
-    # Object model weights; '' = the shipped ones, 'none' = hands only
+    # Object model weights ('' = the shipped ones); 'none' = hands only
     checkpoint: ''
     # Finest marching-cubes grid of the object mesh, cells per side (one of 16, 32, 64, 128)
     mesh_resolution: 64

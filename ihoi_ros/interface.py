@@ -106,12 +106,12 @@ class NodeSettings:
     image_topic: str = parameter(
         'image', 'Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)')
     image_transport: str = parameter(
-        'raw', "How images arrive, in image_transport's names: raw (Image on image_topic) or "
-        'compressed (CompressedImage, jpeg or png, on <image_topic>/compressed)',
+        'raw', 'raw (Image on image_topic) or compressed (CompressedImage on '
+        "<image_topic>/compressed); image_transport's names, jpeg or png",
         choices=IMAGE_TRANSPORTS)
     camera_info_topic: str = parameter(
-        '', "Input CameraInfo topic; '' = <image namespace>/camera_info; 'none' = use fx, fy, "
-        'cx, cy. An unusable one (K zero, NaN) is ignored with a warning')
+        '', "Input CameraInfo topic ('' = <image namespace>/camera_info); 'none' = use fx, "
+        'fy, cx, cy. An unusable one (K zero, NaN) is ignored with a warning')
     qos: str = parameter(
         'auto', 'Input reliability: auto = as the image publishers (reliable if all are), '
         'reliable or best_effort', choices=QOS_CHOICES)
@@ -139,7 +139,8 @@ class NodeSettings:
     cy: float = parameter(0.0, 'Principal point y, pixels (as fx); 0 = the image centre',
                           range=_PIXELS, read_only=False)
     checkpoint: str = parameter(
-        _PIPELINE.checkpoint, "Object model weights; '' = the shipped ones, 'none' = hands only")
+        _PIPELINE.checkpoint, "Object model weights ('' = the shipped ones); 'none' = hands "
+        'only')
     mesh_resolution: int = parameter(
         _PIPELINE.mesh_resolution, 'Finest marching-cubes grid of the object mesh, cells per side',
         choices=MESH_RESOLUTIONS)
@@ -175,6 +176,11 @@ class ParameterSpec:
     @property
     def type(self) -> type:
         return type(self.default)
+
+    @property
+    def summary(self) -> str:
+        """The description's first clause (up to '; '), for the README's short table."""
+        return self.description.split('; ')[0]
 
 
 PARAMETERS = tuple(ParameterSpec(item.name, item.default, **item.metadata)
@@ -260,12 +266,21 @@ def _short_type(msgtype: str) -> str:
 
 
 def parameters_markdown() -> str:
-    """The README's parameter table."""
+    """The full parameter table (docs/parameters.md): default, accepted values, description."""
     rows = ['| parameter | default | values | description |', '|---|---|---|---|']
     for spec in PARAMETERS:
         rows.append(f'| `{spec.name}` | `{yaml_value(spec.default)}` | {_constraints(spec)} | '
                     f'{spec.description} |')
     return '\n'.join(rows)
+
+
+def parameters_brief_markdown() -> str:
+    """The README's parameter table: name, default and the description's first clause."""
+    rows = ['| parameter | default | meaning |', '|---|---|---|']
+    rows += [f'| `{spec.name}` | `{yaml_value(spec.default)}` | {spec.summary} |'
+             for spec in PARAMETERS]
+    return '\n'.join(rows + ['', 'Values, ranges and details: '
+                              '[docs/parameters.md](docs/parameters.md).'])
 
 
 def topics_markdown() -> str:
@@ -288,7 +303,9 @@ def topics_markdown() -> str:
                               f'volatile, depth {", ".join(map(str, depths))}.')
 
 
-README_TABLES = {'parameters': parameters_markdown, 'topics': topics_markdown}
+README_TABLES = {'parameters': parameters_brief_markdown, 'topics': topics_markdown,
+                 'parameters-full': parameters_markdown}
+DOC_TABLES = {'README.md': ('parameters', 'topics'), 'docs/parameters.md': ('parameters-full',)}
 
 
 def readme_table_span(text: str, table: str) -> tuple[int, int] | None:
@@ -317,9 +334,10 @@ def main(argv: list[str] | None = None) -> int:
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument('--yaml', action='store_true', help='print config/ihoi.yaml')
     group.add_argument('--markdown', choices=tuple(README_TABLES),
-                       help='print the README table of the parameters or of the topics')
+                       help='print one of the generated tables')
     group.add_argument('--readme', metavar='PATH',
-                       help='rewrite the tables between the marker lines of this README')
+                       help='rewrite the tables between the marker lines of this file '
+                       '(README.md, docs/parameters.md)')
     args = parser.parse_args(argv)
     if args.yaml:
         sys.stdout.write(parameters_yaml())
@@ -329,12 +347,11 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.readme, encoding='utf-8') as file:
             text = file.read()
         new_text = with_readme_tables(text)
-        missing = [t for t in README_TABLES if readme_table_span(text, t) is None]
         with open(args.readme, 'w', encoding='utf-8') as file:
             file.write(new_text)
-        if missing:
-            print(f'{args.readme}: no markers for {", ".join(missing)} '
-                  f'(<!-- NAME:begin --> / <!-- NAME:end -->)', file=sys.stderr)
+        if new_text == text and not any(readme_table_span(text, t) for t in README_TABLES):
+            print(f'{args.readme}: no table markers (<!-- NAME:begin --> / <!-- NAME:end -->, '
+                  f'NAME one of {", ".join(README_TABLES)})', file=sys.stderr)
             return 1
     return 0
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETERS, README_TABLES, NodeSettings,
+from ihoi_ros.interface import (DOC_TABLES, OUTPUT_TOPICS, PARAMETERS, NodeSettings,
                                 camera_info_topic_for, parameter_problem, parameters_yaml,
                                 readme_block, readme_table_span, with_readme_tables)
 
@@ -25,14 +25,14 @@ def test_committed_yaml_is_the_generated_one():
     assert all(type(listed[spec.name]) is spec.type for spec in PARAMETERS)  # 0.0 stays a float
 
 
-@pytest.mark.parametrize('table', sorted(README_TABLES))
-def test_readme_tables_are_the_generated_ones(table):
-    text = (REPO / 'README.md').read_text()
+@pytest.mark.parametrize('path, table', [(path, table) for path, tables in DOC_TABLES.items()
+                                         for table in tables])
+def test_doc_tables_are_the_generated_ones(path, table):
+    text = (REPO / path).read_text()
     span = readme_table_span(text, table)
-    if span is None:
-        pytest.skip(f'README.md has no <!-- {table}:begin --> / <!-- {table}:end --> markers')
+    assert span is not None, f'{path} has no <!-- {table}:begin --> / <!-- {table}:end --> markers'
     assert text[span[0]:span[1]] == readme_block(table), \
-        f'README.md {table} table is stale: python -m ihoi_ros.interface --readme README.md'
+        f'{path}: {table} table is stale: python -m ihoi_ros.interface --readme {path}'
 
 
 def test_readme_tables_are_replaced_between_the_markers_only():
@@ -41,7 +41,7 @@ def test_readme_tables_are_replaced_between_the_markers_only():
     new = with_readme_tables(text)
     assert new.startswith('# Title\n<!-- topics:begin -->\n\n| topic |')
     assert '\n\n<!-- topics:end -->\nmiddle\n<!-- parameters:begin -->\n\n| parameter |' in new
-    assert new.endswith('|\n\n<!-- parameters:end -->\nend\n') and 'old' not in new
+    assert new.endswith('.md).\n\n<!-- parameters:end -->\nend\n') and 'old' not in new
     assert with_readme_tables(new) == new
 
 
