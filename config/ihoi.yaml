@@ -42,6 +42,11 @@ ihoi_node:
     refine_iterations: 6
     # Publish ~/debug_image (drawn only while something subscribes) (dynamic)
     publish_debug_image: true
+    # Time a second MediaPipe pass on image tiles may add when no hand or only a small one was
+    # found; 0 = off (off with tracking) (0 to 1000)
+    hand_search_budget_ms: 0.0
+    # Torch intra-op threads of the object stage; 0 = torch default (0 to 64)
+    torch_threads: 1
     # Larger images are skipped with a warning (1 to 268435456)
     max_image_pixels: 16777216
     # Seconds between summaries on /diagnostics and in the log (0.5 to 600)

@@ -54,3 +54,102 @@ def run_bench(pipeline, image_path: str = '', repeats: int = 30, warmup: int = 3
         for stage, ms in result.timings_ms.items():
             stages.setdefault(stage, []).append(ms)
     return BenchReport(str(path), repeats, hands, objects, stages)
+
+
+# Interleaved A/B runs: on a shared machine the load drifts, so each repeat runs every variant
+# once (in a rotating order) and the figures to compare are ratios of medians from one run.
+
+VARIANT_KEYS = ('threads', 'coarse_resolution', 'levels', 'band_factor', 'max_points',
+                'chunk_size', 'compile_query')
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One setting of the object stage to time: torch threads and InferenceConfig fields."""
+
+    name: str  # as given on the command line, e.g. 'threads=1,max_points=12000'
+    threads: int = 0  # torch intra-op threads for this variant; 0 = the process's setting
+    inference: dict | None = None  # InferenceConfig fields to change; None = the pipeline's own
+
+
+def parse_variant(text: str) -> Variant:
+    """'threads=1,max_points=12000' -> Variant (ValueError for an unknown key or bad value)."""
+    changes = {}
+    for item in filter(None, text.split(',')):
+        key, _, value = item.partition('=')
+        if key not in VARIANT_KEYS or not value:
+            raise ValueError(f'variant item {item!r}: expected KEY=VALUE, KEY one of '
+                             f'{", ".join(VARIANT_KEYS)}')
+        changes[key] = (float(value) if key == 'band_factor' else
+                        bool(int(value)) if key == 'compile_query' else int(value))
+    threads = changes.pop('threads', 0)
+    return Variant(text or 'default', threads, changes)
+
+
+def busy_loop() -> None:
+    """Hold one core busy until terminated (the contention of the bench's --busy)."""
+    while True:
+        pass
+
+
+def start_busy_processes(count: int) -> list:
+    """`count` processes that each spin one core; the caller terminates them."""
+    import multiprocessing
+    processes = [multiprocessing.get_context('spawn').Process(target=busy_loop, daemon=True)
+                 for _ in range(count)]
+    for process in processes:
+        process.start()
+    return processes
+
+
+def run_interleaved(pipeline, variants: list[Variant], image_path: str = '', repeats: int = 20,
+                    warmup: int = 2) -> dict[str, BenchReport]:
+    """Time the pipeline under each variant, alternating the variants within every repeat.
+
+    The variants change the torch threads and the object model's InferenceConfig in place (both
+    are restored afterwards). Returns one BenchReport per variant name.
+    """
+    import torch
+    from dataclasses import replace
+    path = Path(image_path) if image_path else SAMPLE_IMAGE
+    image = read_image_rgb(str(path))
+    model = pipeline.object_model
+    base_config, base_threads = getattr(model, 'config', None), torch.get_num_threads()
+    reports = {v.name: BenchReport(str(path), 0, 0, 0, {}) for v in variants}
+    try:
+        for repeat in range(warmup + repeats):
+            shift = repeat % len(variants)
+            for variant in variants[shift:] + variants[:shift]:
+                torch.set_num_threads(variant.threads or base_threads)
+                if base_config is not None:
+                    model.config = replace(base_config, **(variant.inference or {}))
+                result = pipeline(image)
+                if repeat < warmup:
+                    continue
+                report = reports[variant.name]
+                report.repeats += 1
+                report.hand_found += result.hand is not None
+                report.object_found += result.object_mesh is not None
+                for stage, ms in result.timings_ms.items():
+                    report.stages_ms.setdefault(stage, []).append(ms)
+    finally:
+        torch.set_num_threads(base_threads)
+        if base_config is not None:
+            model.config = base_config
+    return reports
+
+
+def interleaved_table(reports: dict[str, BenchReport], busy: int) -> str:
+    """Median and p90 per stage and variant, and each median's ratio to the first variant's."""
+    names = list(reports)
+    first = reports[names[0]].summary()
+    lines = [f'interleaved, {reports[names[0]].repeats} runs per variant, cpus: '
+             f'{os.cpu_count()}, busy-loop processes: {busy}',
+             f'{"variant":<40}{"stage":<10}{"median ms":>10}{"p90 ms":>10}{"ratio":>8}']
+    for name in names:
+        for stage, s in reports[name].summary().items():
+            ratio = s['median'] / first[stage]['median'] if first.get(stage, {}).get('median') \
+                else float('nan')
+            lines.append(f'{name:<40}{stage:<10}{s["median"]:>10.1f}{s["p90"]:>10.1f}'
+                         f'{ratio:>8.2f}')
+    return '\n'.join(lines)

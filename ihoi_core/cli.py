@@ -41,6 +41,8 @@ def add_pipeline_args(parser: argparse.ArgumentParser) -> None:
                         help="the operator's hand length, wrist crease to middle fingertip, in "
                              "metres (the node's hand_length_m), instead of MediaPipe's size "
                              'estimate; 0 (default) = estimated from the image')
+    parser.add_argument('--torch-threads', type=int, default=_DEFAULTS.torch_threads,
+                        help='torch intra-op threads of the object stage (0 = torch default)')
     add_camera_args(parser)
 
 
@@ -52,6 +54,10 @@ def add_detector_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--tracking', action='store_true',
                         help="MediaPipe's video mode, as the node's tracking parameter: hands "
                              'are followed from frame to frame (frames in order)')
+    parser.add_argument('--hand-search-budget-ms', type=float,
+                        default=_DEFAULTS.hand_search_budget_ms,
+                        help='time a second MediaPipe pass on image tiles may add when no hand '
+                             'or only a small one was found (0 = off; off with --tracking)')
 
 
 def pipeline_settings(args: argparse.Namespace) -> PipelineSettings:
@@ -114,10 +120,35 @@ def cmd_reconstruct(args) -> int:
 
 def cmd_bench(args) -> int:
     from ihoi_core.bench import run_bench
+    if args.compare:
+        return _bench_interleaved(args)
     report = run_bench(build_pipeline(args), args.image, args.repeats)
     print(report.table())
     if args.json:
         Path(args.json).write_text(json.dumps(report.to_dict(), indent=1))
+        print(f'wrote {args.json}')
+    return 0
+
+
+def _bench_interleaved(args) -> int:
+    from ihoi_core.bench import interleaved_table, parse_variant, run_interleaved, \
+        start_busy_processes
+    try:
+        variants = [parse_variant(text) for text in args.compare]
+    except ValueError as error:
+        raise SystemExit(f'ihoi bench: {error}') from None
+    pipeline = build_pipeline(args)
+    busy = start_busy_processes(args.busy)
+    try:
+        reports = run_interleaved(pipeline, variants, args.image, args.repeats)
+    finally:
+        for process in busy:
+            process.terminate()
+    print(interleaved_table(reports, args.busy))
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            {'busy': args.busy, 'variants': {n: r.to_dict() for n, r in reports.items()}},
+            indent=1))
         print(f'wrote {args.json}')
     return 0
 
@@ -135,6 +166,13 @@ def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
     p.add_argument('--image', default='', help='image to time instead of the embedded sample')
     p.add_argument('--repeats', type=int, default=30, help='timed runs after 3 warm-up runs')
     p.add_argument('--json', default='', help='also write the figures to this JSON file')
+    p.add_argument('--compare', nargs='+', default=[], metavar='VARIANT',
+                   help="time variants against each other, interleaved in this process: each "
+                        "'KEY=VALUE,...' with KEY threads or an InferenceConfig field "
+                        "(coarse_resolution, levels, band_factor, max_points, chunk_size); '' = "
+                        'the settings as given')
+    p.add_argument('--busy', type=int, default=0,
+                   help='with --compare: this many busy-loop processes run beside (contention)')
     add_detector_args(p)
     add_pipeline_args(p)
     p.set_defaults(func=cmd_bench)

@@ -1,9 +1,12 @@
 """MediaPipe Hands adapter: image in, 21 keypoints per hand out (bundled models, offline)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+
+from ihoi_core.hand_search import HandSearchConfig, needs_search, search_tiles
 
 
 @dataclass(frozen=True)
@@ -15,14 +18,18 @@ class DetectorConfig:
     min_detection_confidence: float = 0.5  # palm detector threshold
     static_image_mode: bool = True  # True: detect on every frame (no tracking state between frames)
     retry_padded: bool = True  # when nothing is found, retry once on the image padded to 2x size
+    # The second pass on tiles for missed or small hands (hand_search.py); off by default here.
+    search: HandSearchConfig = field(default_factory=HandSearchConfig)
 
     @classmethod
-    def for_frames(cls, max_num_hands: int = 2, tracking: bool = False) -> 'DetectorConfig':
+    def for_frames(cls, max_num_hands: int = 2, tracking: bool = False,
+                   search_budget_ms: float = 0.0) -> 'DetectorConfig':
         """The settings for a stream of frames: with tracking, MediaPipe's video mode follows
-        the hands between frames, and the padded retry (a 2x image) is off, since it would mix
-        other coordinates into the tracking state."""
+        the hands between frames, and the padded retry (a 2x image) and the tiled search are
+        off, since they would mix other coordinates into the tracking state."""
+        search = replace(HandSearchConfig(), budget_ms=0.0 if tracking else search_budget_ms)
         return cls(max_num_hands=max_num_hands, static_image_mode=not tracking,
-                   retry_padded=not tracking)
+                   retry_padded=not tracking, search=search)
 
 
 @dataclass
@@ -52,9 +59,15 @@ class MediaPipeHands:
 
     def detect(self, image_rgb: np.ndarray) -> list[HandDetection]:
         """image_rgb: (H, W, 3) uint8, contiguous. Returns every hand found (may be empty)."""
+        start = time.perf_counter()
         found = self._run(image_rgb)
+        call_ms = (time.perf_counter() - start) * 1e3
         if not found and self.config.retry_padded:
             found = self._run_padded(image_rgb)
+        h, w = image_rgb.shape[:2]
+        if needs_search(found, w, h, self.config.max_num_hands, self.config.search):
+            found = search_tiles(self._run, image_rgb, found, self.config.max_num_hands,
+                                 self.config.search, call_ms)
         return found
 
     def _run_padded(self, image_rgb: np.ndarray) -> list[HandDetection]:

@@ -25,6 +25,12 @@ class PipelineSettings:
     max_hands: int = 2  # hands MediaPipe looks for per frame
     tracking: bool = False  # MediaPipe's video mode: follow hands from frame to frame
     max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # larger images are refused (InputError)
+    # Time a second MediaPipe pass on tiles may add to a frame whose hands were missed or
+    # small (hand_search.py); 0 = off. Off with tracking. Measured in docs/realtime.md.
+    hand_search_budget_ms: float = 0.0
+    # torch intra-op threads of the object stage; 0 = torch's default (one per core). One: two
+    # threads collapse beside any busy process (docs/realtime.md).
+    torch_threads: int = 1
 
     def pipeline_config(self):
         """The PipelineConfig these settings give (ValueError for a bad hand or hand length)."""
@@ -34,7 +40,8 @@ class PipelineSettings:
         from ihoi_core.refine import RefineConfig
         return PipelineConfig(
             hand=self.hand, max_image_pixels=self.max_image_pixels,
-            detector=DetectorConfig.for_frames(self.max_hands, self.tracking),
+            detector=DetectorConfig.for_frames(self.max_hands, self.tracking,
+                                               self.hand_search_budget_ms),
             fit=HandFitConfig(hand_length_m=self.hand_length_m or None), refine=self.refine,
             refinement=RefineConfig(iterations=self.refine_iterations))
 
@@ -48,4 +55,7 @@ def build_pipeline(settings: PipelineSettings):
     from ihoi_core.object_loading import load_object_model
     from ihoi_core.pipeline import Pipeline
     config = settings.pipeline_config()
+    if settings.torch_threads:
+        import torch
+        torch.set_num_threads(settings.torch_threads)  # process-wide: before the warm-up
     return Pipeline(config, load_object_model(settings.checkpoint, settings.mesh_resolution))

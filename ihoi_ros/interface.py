@@ -149,6 +149,13 @@ class NodeSettings:
                                        'Adam steps of the refinement', range=(1, 200))
     publish_debug_image: bool = parameter(
         True, 'Publish ~/debug_image (drawn only while something subscribes)', read_only=False)
+    hand_search_budget_ms: float = parameter(
+        _PIPELINE.hand_search_budget_ms, 'Time a second MediaPipe pass on image tiles may add '
+        'when no hand or only a small one was found; 0 = off (off with tracking)',
+        range=(0.0, 1000.0))
+    torch_threads: int = parameter(
+        _PIPELINE.torch_threads, 'Torch intra-op threads of the object stage; 0 = torch default',
+        range=(0, 64))
     max_image_pixels: int = parameter(
         _PIPELINE.max_image_pixels, 'Larger images are skipped with a warning',
         range=(1, 1 << 28))

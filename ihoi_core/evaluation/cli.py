@@ -31,6 +31,9 @@ def register(subparsers) -> None:
                    help='keep only the mesh pieces within this distance of the conditioning '
                    "hand, for every model (InferenceConfig.max_gap_to_hand_m; default: the "
                    'shipped setting)')
+    e.add_argument('--inference-variant', action='append', default=[], metavar='NAME:K=V,...',
+                   help="also score ours with these InferenceConfig fields changed, e.g. "
+                        "'pts12k:max_points=12000' (method NAME; paired ratios to ours)")
     _add_workers_argument(e)
     e.set_defaults(func=_eval)
 
@@ -117,6 +120,18 @@ def _refine_config(args):
                           max_change_rad=args.max_change_rad)
 
 
+def _inference_variant(text: str) -> tuple[str, dict]:
+    """'pts12k:max_points=12000,band_factor=0.1' -> ('pts12k', {'max_points': 12000, ...})."""
+    name, _, items = text.partition(':')
+    changes = {}
+    for item in filter(None, items.split(',')):
+        key, _, value = item.partition('=')
+        changes[key] = float(value) if '.' in value else int(value)
+    if not name or not changes:
+        raise SystemExit(f'--inference-variant {text!r}: expected NAME:KEY=VALUE,...')
+    return name, changes
+
+
 def _chosen_conditions(requested: list[str] | None) -> list[str]:
     """The --conditions of ihoi eval and eval-ceiling, checked; default: all of them."""
     from ihoi_core.evaluation.evaluate import CONDITIONS
@@ -142,6 +157,10 @@ def _eval(args) -> int:
         models['none'] = SDFObjectModel(args.ablation_none, inference)
     if args.ablation_raw_pose:
         models['raw_pose'] = SDFObjectModel(args.ablation_raw_pose, inference)
+    for text in args.inference_variant:
+        name, changes = _inference_variant(text)
+        models[name] = SDFObjectModel(args.weights or SHIPPED_WEIGHTS,
+                                      replace_fields(inference, **changes))
     conditions = _chosen_conditions(args.conditions)
     evaluate(args.data, args.out, models, args.split or ['test'], conditions, args.max_samples,
              args.seed, workers=args.workers)

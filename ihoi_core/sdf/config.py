@@ -113,6 +113,9 @@ class InferenceConfig:
     fallback_band_factor: float = 0.5  # meshed again with this when band_factor finds no surface
     max_points: int = 24000  # cap on queried points per image (bounds latency, see meshing.py)
     chunk_size: int = 4096  # query points per network call (larger chunks spill the caches)
+    # Run the point network through torch.compile (needs a C++ compiler; falls back to eager
+    # with a warning): same values, fewer passes over memory. docs/realtime.md.
+    compile_query: bool = False
     # A held object touches its hand: keep only the mesh pieces that come within this distance
     # of the conditioning hand's surface (the nearest piece when none does); None keeps all.
     # Off: with noisy hands the pieces away from the hand are often real.

@@ -7,6 +7,7 @@ Left hands are reconstructed in their mirrored right-hand view (hand_view.py).
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,6 +59,7 @@ class SDFObjectModel:
         """Loads `weights` (WeightsError if missing or corrupt) unless a model is given."""
         self.model = model.eval() if model is not None else load_model(Path(weights))[0]
         self.config = config
+        self._compiled_query = None  # torch.compile of model.query, made on first use
 
     def warm_up(self, iterations: int = 4) -> None:
         """Run the network a few times on a blank crop: the first calls of a new process are
@@ -67,10 +69,11 @@ class SDFObjectModel:
         c_T_w = torch.eye(4)[None].clone()
         c_T_w[0, 2, 3] = 0.5
         hand = HandCondition(torch.zeros(1, 15, 3), torch.ones(1), c_T_w)
-        points = torch.zeros(1, self.config.chunk_size, 3)
-        with torch.inference_mode():
-            for _ in range(iterations):
-                self.model.query(points, self.model.encode(torch.zeros(1, 3, s, s), K), hand)
+        points = np.zeros((self.config.chunk_size, 3), np.float32)
+        with torch.no_grad():
+            features = self.model.encode(torch.zeros(1, 3, s, s), K)
+        for _ in range(iterations):
+            self.sdf_function(EncodedHand(features, hand, False))(points)
 
     def encode(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
                hand: HandResult) -> EncodedHand:
@@ -91,12 +94,33 @@ class SDFObjectModel:
         return EncodedHand(features, hand_condition(pose), mirrored)
 
     def sdf_function(self, encoded: EncodedHand):
-        """A numpy callable (N, 3) normalized points -> (N,) SDF, normalized units."""
+        """A numpy callable (N, 3) normalized points -> (N,) SDF, normalized units.
+
+        With config.compile_query the network runs compiled (torch.compile), on chunks padded to
+        config.chunk_size so that one compiled graph serves every call."""
+        compiled = self.config.compile_query
+        chunk = self.config.chunk_size
+        condition = encoded.condition
+        condition.w_T_j  # the cached joint frames, computed once outside the compiled graph
+
         def sdf_fn(n_points: np.ndarray) -> np.ndarray:
-            with torch.inference_mode():
+            # no_grad, not inference_mode: compiled graphs are guarded on the grad mode and
+            # torch.compile fails under inference_mode.
+            with torch.no_grad():
                 pts = torch.from_numpy(np.ascontiguousarray(n_points, np.float32))[None]
-                return self.model.query(pts, encoded.features, encoded.condition)[0].numpy()
+                count = pts.shape[1]
+                if compiled and count < chunk:
+                    pts = torch.nn.functional.pad(pts, (0, 0, 0, chunk - count))
+                query = self._query() if compiled else self.model.query
+                return query(pts, encoded.features, condition)[0, :count].numpy()
         return sdf_fn
+
+    def _query(self):
+        """model.query compiled, or the eager one where torch.compile cannot work here (no C++
+        compiler, an unsupported platform): then once a warning."""
+        if self._compiled_query is None:
+            self._compiled_query = compile_query(self.model)
+        return self._compiled_query
 
     def reconstruct(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
                     hand: HandResult) -> tuple[ObjectMesh | None, str]:
@@ -151,6 +175,27 @@ class SDFObjectModel:
                                                   cfg.max_gap_to_hand_m)
         mesh = ObjectMesh(c_verts.astype(np.float32), np.ascontiguousarray(faces, np.int32))
         return mesh, 'ok', FixedField(grid, c_T_w, encoded)
+
+
+def compile_query(model: HandObjectSDF):
+    """model.query through torch.compile (static shapes), falling back to the eager query with
+    a warning when the first compiled call fails."""
+    compiled = torch.compile(model.query, dynamic=False)
+    state = {'query': None}
+
+    def query(n_points, features, hand):
+        if state['query'] is not None:
+            return state['query'](n_points, features, hand)
+        try:
+            out = compiled(n_points, features, hand)
+        except Exception as error:  # noqa: BLE001 (inductor raises many kinds; eager still works)
+            warnings.warn(f'torch.compile of the object network failed, running it eagerly: '
+                          f'{type(error).__name__}: {str(error)[:200]}', RuntimeWarning)
+            state['query'] = model.query
+            return model.query(n_points, features, hand)
+        state['query'] = compiled
+        return out
+    return query
 
 
 class FixedField:

@@ -6,7 +6,7 @@ import torch
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.geometry import make_transform, rot_x, rot_z
 from ihoi_core.sdf.checkpoint import FORMAT, WeightsError, load_model, save_atomic
-from ihoi_core.sdf.config import DecoderConfig, EncoderConfig, ModelConfig
+from ihoi_core.sdf.config import DecoderConfig, EncoderConfig, InferenceConfig, ModelConfig
 from ihoi_core.sdf.network import HandObjectSDF
 from ihoi_core.sdf.hand_view import right_hand_view
 from ihoi_core.sdf.object_model import SDFObjectModel
@@ -165,3 +165,32 @@ def test_a_crop_many_times_the_image_needs_no_box_sized_canvas():
     canvas[side // 2:side // 2 + 240, side // 2:side // 2 + 320] = IMAGE
     slow = crop.cv2.resize(canvas, (256, 256), interpolation=crop.cv2.INTER_AREA).astype(int)
     assert np.abs(fast.sum() - slow.sum()) < 0.5 * slow.sum()
+
+
+def _small_model():
+    torch.manual_seed(0)
+    return HandObjectSDF(SMALL)
+
+
+def test_compiled_query_pads_chunks_and_falls_back_to_eager(monkeypatch):
+    """Where torch.compile cannot run, the compiled setting warns once and gives the eager
+    values; every call it sees has the full chunk size (one static graph)."""
+    model = _small_model()
+    shapes = []
+
+    def failing_compile(fn, dynamic):
+        def compiled(n_points, features, hand):
+            shapes.append(tuple(n_points.shape))
+            raise RuntimeError('no C++ compiler')
+        return compiled
+    monkeypatch.setattr(torch, 'compile', failing_compile)
+    eager = SDFObjectModel(model=model, config=InferenceConfig(chunk_size=256))
+    compiled = SDFObjectModel(model=model, config=InferenceConfig(chunk_size=256,
+                                                                  compile_query=True))
+    encoded = eager.encode(IMAGE, INTR, _hand())
+    points = np.random.default_rng(1).uniform(-1, 1, (100, 3)).astype(np.float32)
+    with pytest.warns(RuntimeWarning, match='torch.compile'):
+        values = compiled.sdf_function(encoded)(points)
+    np.testing.assert_allclose(values, eager.sdf_function(encoded)(points), atol=1e-6)
+    compiled.sdf_function(encoded)(points)  # eager from now on: no second warning, no compile
+    assert shapes == [(1, 256, 3)]
