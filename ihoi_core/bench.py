@@ -153,3 +153,59 @@ def interleaved_table(reports: dict[str, BenchReport], busy: int) -> str:
             lines.append(f'{name:<40}{stage:<10}{s["median"]:>10.1f}{s["p90"]:>10.1f}'
                          f'{ratio:>8.2f}')
     return '\n'.join(lines)
+
+
+def _stream_block(pipeline, image, seconds: float, rate_hz: float, overlapped: bool
+                  ) -> tuple[list[float], int]:
+    """A camera at rate_hz for `seconds` (latest frame wins); end-to-end latencies (ms, arrival
+    to the frame's object) and the frames processed."""
+    import threading
+    import time
+
+    from ihoi_core.overlap import HandOff, Overlapped
+    inbox, stop, latencies = HandOff(), threading.Event(), []
+
+    def feed():
+        next_s = time.perf_counter()
+        while not stop.is_set():
+            inbox.put(time.perf_counter())
+            next_s += 1.0 / rate_hz
+            time.sleep(max(0.0, next_s - time.perf_counter()))
+
+    def second(item):
+        stage, arrived_s = item
+        pipeline.objects(stage)
+        latencies.append((time.perf_counter() - arrived_s) * 1e3)
+
+    def first(arrived_s):
+        return pipeline.hands(image), arrived_s
+
+    run = Overlapped(first, second) if overlapped else (lambda t: second(first(t)))
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    end_s = time.perf_counter() + seconds
+    while time.perf_counter() < end_s:
+        run(inbox.take())
+    stop.set()
+    if overlapped:
+        run.close()
+    feeder.join()
+    return latencies, len(latencies)
+
+
+def run_stream(pipeline, image_path: str = '', seconds: float = 5.0, blocks: int = 4,
+               rate_hz: float = 30.0) -> dict[str, dict[str, float]]:
+    """Sequential against overlapped (overlap.py) on a rate_hz stream of one image, in
+    alternating blocks of `seconds`: {mode: {'hz', 'median_ms', 'p90_ms', 'frames'}}."""
+    image = read_image_rgb(str(Path(image_path) if image_path else SAMPLE_IMAGE))
+    _stream_block(pipeline, image, 1.0, rate_hz, True)  # warm-up of both threads
+    figures = {'sequential': ([], 0), 'overlapped': ([], 0)}
+    for block in range(blocks):
+        for mode in (('sequential', 'overlapped') if block % 2 == 0 else
+                     ('overlapped', 'sequential')):
+            latencies, frames = _stream_block(pipeline, image, seconds, rate_hz,
+                                              mode == 'overlapped')
+            figures[mode] = (figures[mode][0] + latencies, figures[mode][1] + frames)
+    return {mode: {'hz': frames / (seconds * blocks), 'median_ms': float(np.median(lat)),
+                   'p90_ms': float(np.percentile(lat, 90)), 'frames': frames}
+            for mode, (lat, frames) in figures.items()}

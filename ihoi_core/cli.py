@@ -122,6 +122,13 @@ def cmd_bench(args) -> int:
     from ihoi_core.bench import run_bench
     if args.compare:
         return _bench_interleaved(args)
+    if args.stream_hz:
+        from ihoi_core.bench import run_stream
+        for mode, f in run_stream(build_pipeline(args), args.image, rate_hz=args.stream_hz
+                                  ).items():
+            print(f"{mode:<12} {f['hz']:.1f} frames/s, end to end median {f['median_ms']:.0f} "
+                  f"ms, p90 {f['p90_ms']:.0f} ms ({f['frames']} frames)")
+        return 0
     report = run_bench(build_pipeline(args), args.image, args.repeats)
     print(report.table())
     if args.json:
@@ -171,6 +178,9 @@ def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
                         "'KEY=VALUE,...' with KEY threads or an InferenceConfig field "
                         "(coarse_resolution, levels, band_factor, max_points, chunk_size); '' = "
                         'the settings as given')
+    p.add_argument('--stream-hz', type=float, default=0.0,
+                   help='a camera at this rate instead: sequential against overlapped stages '
+                        '(hands of the next frame beside the object of this one), 4 x 5 s each')
     p.add_argument('--busy', type=int, default=0,
                    help='with --compare: this many busy-loop processes run beside (contention)')
     add_detector_args(p)

@@ -69,6 +69,14 @@ def other_hands(hands: list[HandResult], chosen: HandResult) -> list[HandResult]
     return sorted((h for h in hands if h is not chosen), key=lambda h: -h.box_size_px)
 
 
+@dataclass
+class HandStage:
+    """A frame after Pipeline.hands: its image and a result holding the fitted hands."""
+
+    image_rgb: np.ndarray  # (H, W, 3) uint8, validated
+    result: PipelineResult  # hands and their timings; objects still empty
+
+
 class Pipeline:
     """Image in, fitted hands and the held object's mesh out. One instance per thread."""
 
@@ -83,6 +91,11 @@ class Pipeline:
 
     def __call__(self, image_rgb: np.ndarray,
                  intrinsics: CameraIntrinsics | None = None) -> PipelineResult:
+        return self.objects(self.hands(image_rgb, intrinsics))
+
+    def hands(self, image_rgb: np.ndarray,
+              intrinsics: CameraIntrinsics | None = None) -> HandStage:
+        """The first half of a frame: detect and fit the hands (MediaPipe; this thread's)."""
         image_rgb = validate_image(image_rgb, self.config.max_image_pixels)
         h, w = image_rgb.shape[:2]
         intrinsics = self._intrinsics_for(intrinsics, w, h)
@@ -93,11 +106,17 @@ class Pipeline:
         start = time.perf_counter()
         hands = [self._fit(det, intrinsics) for det in detections]
         timings['fit'] = _ms_since(start)
-        result = PipelineResult(intrinsics, hands, timings_ms=timings)
-        chosen = choose_hand(hands, self.config.hand)
+        return HandStage(image_rgb, PipelineResult(intrinsics, hands, timings_ms=timings))
+
+    def objects(self, stage: HandStage) -> PipelineResult:
+        """The second half: the objects of the hands of `stage` (torch), which it completes.
+        May run on another thread than `hands`, one frame behind it (overlap.py)."""
+        result, timings = stage.result, stage.result.timings_ms
+        chosen = choose_hand(result.hands, self.config.hand)
         if chosen is not None:
-            others = other_hands(hands, chosen) if self.config.hand == 'all' else []
-            result.objects = [self._object_or_failure(image_rgb, intrinsics, hand, result, timings)
+            others = other_hands(result.hands, chosen) if self.config.hand == 'all' else []
+            result.objects = [self._object_or_failure(stage.image_rgb, result.intrinsics, hand,
+                                                      result, timings)
                               for hand in [chosen, *others]]
         timings['total'] = sum(timings.values())
         return result

@@ -1,0 +1,91 @@
+"""Two frames in flight: the hands of frame t+1 (MediaPipe) while the object of frame t (torch).
+
+On two cores with one torch thread, MediaPipe and the object network can each hold a core. The
+caller's thread runs the first stage; a second thread runs the second stage. Between them is a
+size-1 hand-off where a newer first-stage output replaces a waiting one (latest wins, as the
+node's input queue), so the outputs stay in input order and none is more than one frame old.
+Each stage keeps its own state on its own thread (MediaPipe and torch: one instance per thread).
+"""
+from __future__ import annotations
+
+import threading
+from typing import Callable
+
+
+class HandOff:
+    """A size-1 slot between two threads: a new item replaces (drops) the waiting one."""
+
+    def __init__(self):
+        self._condition = threading.Condition()
+        self._item = None
+        self._has_item = False
+        self._closed = False
+        self.dropped = 0  # items replaced before the second stage took them
+
+    def put(self, item) -> None:
+        with self._condition:
+            self.dropped += int(self._has_item)
+            self._item, self._has_item = item, True
+            self._condition.notify()
+
+    def take(self):
+        """The waiting item (blocks until there is one); None once closed."""
+        with self._condition:
+            self._condition.wait_for(lambda: self._has_item or self._closed)
+            if not self._has_item:
+                return None
+            item, self._item, self._has_item = self._item, None, False
+            return item
+
+    def close(self) -> None:
+        """No more items: the taker returns None once the waiting item (if any) is taken."""
+        with self._condition:
+            self._closed = True
+            self._condition.notify_all()
+
+
+class Overlapped:
+    """first(item) on the caller's thread, second(first's output) on a thread of its own.
+
+    `first` may return None (nothing for the second stage, e.g. a bad frame). An exception in
+    `second` goes to `on_error` (the thread keeps serving); close() lets the waiting item
+    finish and joins the thread within `timeout_s`.
+    """
+
+    def __init__(self, first: Callable, second: Callable,
+                 on_error: Callable[[BaseException], None] | None = None,
+                 name: str = 'second_stage'):
+        self._first, self._second = first, second
+        self._on_error = on_error
+        self._handoff = HandOff()
+        self._thread = threading.Thread(target=self._serve, name=name, daemon=True)
+        self._thread.start()
+
+    @property
+    def dropped(self) -> int:
+        """First-stage outputs replaced before the second stage took them."""
+        return self._handoff.dropped
+
+    def __call__(self, item) -> None:
+        """Run the first stage on `item` here and hand its output to the second stage."""
+        out = self._first(item)
+        if out is not None:
+            self._handoff.put(out)
+
+    def _serve(self) -> None:
+        while True:
+            out = self._handoff.take()
+            if out is None:
+                return
+            try:
+                self._second(out)
+            except Exception as error:  # noqa: BLE001 (one failing frame must not stop it)
+                if self._on_error is None:
+                    raise
+                self._on_error(error)
+
+    def close(self, timeout_s: float = 2.0) -> bool:
+        """Stop after the waiting item; True when the second thread ended within timeout_s."""
+        self._handoff.close()
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
