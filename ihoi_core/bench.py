@@ -59,7 +59,7 @@ def run_bench(pipeline, image_path: str = '', repeats: int = 30, warmup: int = 3
 # Interleaved A/B runs: on a shared machine the load drifts, so each repeat runs every variant
 # once (in a rotating order) and the figures to compare are ratios of medians from one run.
 
-VARIANT_KEYS = ('threads', 'coarse_resolution', 'levels', 'band_factor', 'max_points',
+VARIANT_KEYS = ('threads', 'busy', 'coarse_resolution', 'levels', 'band_factor', 'max_points',
                 'chunk_size', 'compile_query')
 
 
@@ -70,6 +70,7 @@ class Variant:
     name: str  # as given on the command line, e.g. 'threads=1,max_points=12000'
     threads: int = 0  # torch intra-op threads for this variant; 0 = the process's setting
     inference: dict | None = None  # InferenceConfig fields to change; None = the pipeline's own
+    busy: int | None = None  # busy-loop processes running during this variant; None = all
 
 
 def parse_variant(text: str) -> Variant:
@@ -82,8 +83,8 @@ def parse_variant(text: str) -> Variant:
                              f'{", ".join(VARIANT_KEYS)}')
         changes[key] = (float(value) if key == 'band_factor' else
                         bool(int(value)) if key == 'compile_query' else int(value))
-    threads = changes.pop('threads', 0)
-    return Variant(text or 'default', threads, changes)
+    threads, busy = changes.pop('threads', 0), changes.pop('busy', None)
+    return Variant(text or 'default', threads, changes, busy)
 
 
 def busy_loop() -> None:
@@ -93,7 +94,7 @@ def busy_loop() -> None:
 
 
 def start_busy_processes(count: int) -> list:
-    """`count` processes that each spin one core; the caller terminates them."""
+    """`count` processes that each spin one core; stop them with stop_busy_processes."""
     import multiprocessing
     processes = [multiprocessing.get_context('spawn').Process(target=busy_loop, daemon=True)
                  for _ in range(count)]
@@ -102,12 +103,28 @@ def start_busy_processes(count: int) -> list:
     return processes
 
 
+def set_busy(processes: list, running: int | None) -> None:
+    """Let the first `running` busy processes spin and pause the others (None: all spin)."""
+    import signal
+    for i, process in enumerate(processes):
+        os.kill(process.pid, signal.SIGCONT if running is None or i < running else
+                signal.SIGSTOP)
+
+
+def stop_busy_processes(processes: list) -> None:
+    set_busy(processes, None)  # a paused process would hold its SIGTERM until continued
+    for process in processes:
+        process.terminate()
+        process.join()
+
+
 def run_interleaved(pipeline, variants: list[Variant], image_path: str = '', repeats: int = 20,
-                    warmup: int = 2) -> dict[str, BenchReport]:
+                    warmup: int = 2, busy_processes: list = ()) -> dict[str, BenchReport]:
     """Time the pipeline under each variant, alternating the variants within every repeat.
 
     The variants change the torch threads and the object model's InferenceConfig in place (both
-    are restored afterwards). Returns one BenchReport per variant name.
+    are restored afterwards), and how many of `busy_processes` spin (the others are paused).
+    Returns one BenchReport per variant name.
     """
     import torch
     from dataclasses import replace
@@ -121,6 +138,8 @@ def run_interleaved(pipeline, variants: list[Variant], image_path: str = '', rep
             shift = repeat % len(variants)
             for variant in variants[shift:] + variants[:shift]:
                 torch.set_num_threads(variant.threads or base_threads)
+                if busy_processes:
+                    set_busy(list(busy_processes), variant.busy)
                 if base_config is not None:
                     model.config = replace(base_config, **(variant.inference or {}))
                 result = pipeline(image)

@@ -5,7 +5,7 @@ import argparse
 import json
 import re
 import sys
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 from ihoi_core.object_loading import MESH_RESOLUTIONS
@@ -138,23 +138,25 @@ def cmd_bench(args) -> int:
 
 
 def _bench_interleaved(args) -> int:
-    from ihoi_core.bench import interleaved_table, parse_variant, run_interleaved, \
-        start_busy_processes
+    from ihoi_core.bench import (interleaved_table, parse_variant, run_interleaved,
+                                 start_busy_processes, stop_busy_processes)
     try:
         variants = [parse_variant(text) for text in args.compare]
     except ValueError as error:
         raise SystemExit(f'ihoi bench: {error}') from None
+    variants = [v if v.busy is not None else replace(v, busy=args.busy) for v in variants]
     pipeline = build_pipeline(args)
-    busy = start_busy_processes(args.busy)
+    count = max(v.busy for v in variants)
+    busy = start_busy_processes(count)
     try:
-        reports = run_interleaved(pipeline, variants, args.image, args.repeats)
+        reports = run_interleaved(pipeline, variants, args.image, args.repeats,
+                                  busy_processes=busy)
     finally:
-        for process in busy:
-            process.terminate()
-    print(interleaved_table(reports, args.busy))
+        stop_busy_processes(busy)
+    print(interleaved_table(reports, count))
     if args.json:
         Path(args.json).write_text(json.dumps(
-            {'busy': args.busy, 'variants': {n: r.to_dict() for n, r in reports.items()}},
+            {'busy': count, 'variants': {n: r.to_dict() for n, r in reports.items()}},
             indent=1))
         print(f'wrote {args.json}')
     return 0
@@ -175,14 +177,15 @@ def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
     p.add_argument('--json', default='', help='also write the figures to this JSON file')
     p.add_argument('--compare', nargs='+', default=[], metavar='VARIANT',
                    help="time variants against each other, interleaved in this process: each "
-                        "'KEY=VALUE,...' with KEY threads or an InferenceConfig field "
-                        "(coarse_resolution, levels, band_factor, max_points, chunk_size); '' = "
-                        'the settings as given')
+                        "'KEY=VALUE,...' with KEY threads, busy (busy-loop processes beside) or "
+                        'an InferenceConfig field (coarse_resolution, levels, band_factor, '
+                        "max_points, chunk_size, compile_query); '' = the settings as given")
     p.add_argument('--stream-hz', type=float, default=0.0,
                    help='a camera at this rate instead: sequential against overlapped stages '
                         '(hands of the next frame beside the object of this one), 4 x 5 s each')
     p.add_argument('--busy', type=int, default=0,
-                   help='with --compare: this many busy-loop processes run beside (contention)')
+                   help='with --compare: busy-loop processes beside the variants that do not '
+                        'say busy=N (contention)')
     add_detector_args(p)
     add_pipeline_args(p)
     p.set_defaults(func=cmd_bench)
