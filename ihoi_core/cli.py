@@ -5,7 +5,7 @@ import argparse
 import json
 import re
 import sys
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 from ihoi_core.object_loading import MESH_RESOLUTIONS
@@ -41,6 +41,8 @@ def add_pipeline_args(parser: argparse.ArgumentParser) -> None:
                         help="the operator's hand length, wrist crease to middle fingertip, in "
                              "metres (the node's hand_length_m), instead of MediaPipe's size "
                              'estimate; 0 (default) = estimated from the image')
+    parser.add_argument('--torch-threads', type=int, default=_DEFAULTS.torch_threads,
+                        help='torch intra-op threads of the object stage (0 = torch default)')
     add_camera_args(parser)
 
 
@@ -52,6 +54,10 @@ def add_detector_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--tracking', action='store_true',
                         help="MediaPipe's video mode, as the node's tracking parameter: hands "
                              'are followed from frame to frame (frames in order)')
+    parser.add_argument('--hand-search-budget-ms', type=float,
+                        default=_DEFAULTS.hand_search_budget_ms,
+                        help='time a second MediaPipe pass on image tiles may add when no hand '
+                             'or only a small one was found (0 = off; off with --tracking)')
 
 
 def pipeline_settings(args: argparse.Namespace) -> PipelineSettings:
@@ -114,10 +120,44 @@ def cmd_reconstruct(args) -> int:
 
 def cmd_bench(args) -> int:
     from ihoi_core.bench import run_bench
+    if args.compare:
+        return _bench_interleaved(args)
+    if args.stream_hz:
+        from ihoi_core.bench import run_stream
+        for mode, f in run_stream(build_pipeline(args), args.image, rate_hz=args.stream_hz
+                                  ).items():
+            print(f"{mode:<12} {f['hz']:.1f} frames/s, end to end median {f['median_ms']:.0f} "
+                  f"ms, p90 {f['p90_ms']:.0f} ms ({f['frames']} frames)")
+        return 0
     report = run_bench(build_pipeline(args), args.image, args.repeats)
     print(report.table())
     if args.json:
         Path(args.json).write_text(json.dumps(report.to_dict(), indent=1))
+        print(f'wrote {args.json}')
+    return 0
+
+
+def _bench_interleaved(args) -> int:
+    from ihoi_core.bench import (interleaved_table, parse_variant, run_interleaved,
+                                 start_busy_processes, stop_busy_processes)
+    try:
+        variants = [parse_variant(text) for text in args.compare]
+    except ValueError as error:
+        raise SystemExit(f'ihoi bench: {error}') from None
+    variants = [v if v.busy is not None else replace(v, busy=args.busy) for v in variants]
+    pipeline = build_pipeline(args)
+    count = max(v.busy for v in variants)
+    busy = start_busy_processes(count)
+    try:
+        reports = run_interleaved(pipeline, variants, args.image, args.repeats,
+                                  busy_processes=busy)
+    finally:
+        stop_busy_processes(busy)
+    print(interleaved_table(reports, count))
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            {'busy': count, 'variants': {n: r.to_dict() for n, r in reports.items()}},
+            indent=1))
         print(f'wrote {args.json}')
     return 0
 
@@ -135,6 +175,17 @@ def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
     p.add_argument('--image', default='', help='image to time instead of the embedded sample')
     p.add_argument('--repeats', type=int, default=30, help='timed runs after 3 warm-up runs')
     p.add_argument('--json', default='', help='also write the figures to this JSON file')
+    p.add_argument('--compare', nargs='+', default=[], metavar='VARIANT',
+                   help="time variants against each other, interleaved in this process: each "
+                        "'KEY=VALUE,...' with KEY threads, busy (busy-loop processes beside) or "
+                        'an InferenceConfig field (coarse_resolution, levels, band_factor, '
+                        "max_points, chunk_size, compile_query); '' = the settings as given")
+    p.add_argument('--stream-hz', type=float, default=0.0,
+                   help='a camera at this rate instead: sequential against overlapped stages '
+                        '(hands of the next frame beside the object of this one), 4 x 5 s each')
+    p.add_argument('--busy', type=int, default=0,
+                   help='with --compare: busy-loop processes beside the variants that do not '
+                        'say busy=N (contention)')
     add_detector_args(p)
     add_pipeline_args(p)
     p.set_defaults(func=cmd_bench)

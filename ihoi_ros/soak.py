@@ -145,6 +145,7 @@ def run(args) -> dict:
     rss_before_mb = rss_mb()
     node = IhoiNode(context=context, parameter_overrides=[
         Parameter('checkpoint', value=args.checkpoint),
+        Parameter('qos', value='reliable'),  # as the feeder: qos auto would switch mid-stream
         Parameter('diagnostics_period_s', value=args.diagnostics_period_s)])
     feeder = Feeder(context, image_rgb, args.rate, args.invalid_every)
     executor = SingleThreadedExecutor(context=context)
