@@ -323,7 +323,8 @@ class _FrameProcessor:
         return image_rgb, self.pipeline(image_rgb, intrinsics)
 
 
-def process_bag(config: BagProcessConfig, pipeline, progress_stream=None) -> BagSummary:
+def process_bag(config: BagProcessConfig, pipeline, progress_stream=None,
+                on_frame=None) -> BagSummary:
     """Run `pipeline` on every image of `config.input` and write `config.output`.
 
     `pipeline`: a callable `(image_rgb, intrinsics | None) -> PipelineResult` (ihoi_core's
@@ -331,17 +332,19 @@ def process_bag(config: BagProcessConfig, pipeline, progress_stream=None) -> Bag
     is written (missing input, existing output, unknown topic, unreadable bag). Errors while
     running (damaged message, bad frame) end the run: the returned summary has status 'partial'
     and the error, and the outputs hold everything before it. Ctrl-C gives 'interrupted'.
+    `on_frame(frame, message, header, result)`, when given, is called after each frame is
+    written (result None for a skipped bad frame), e.g. to build a table of the results.
     """
     source = Path(config.input)
     reader = BagReader(source)
     try:
-        return _process(config, pipeline, reader, progress_stream)
+        return _process(config, pipeline, reader, progress_stream, on_frame)
     finally:
         reader.close()
 
 
 def _process(config: BagProcessConfig, pipeline, reader: BagReader,
-             progress_stream) -> BagSummary:
+             progress_stream, on_frame) -> BagSummary:
     topics = reader.topics
     image_topic, info_topic = choose_topics(topics, config.image_topic, config.camera_info_topic)
     output = Path(config.output)
@@ -359,7 +362,7 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
                          frames_total=topics[image_topic].count)
     summary.notes += [reader.recovery] if reader.recovery else []
     storage = config.storage or storage_of(Path(config.input)) or 'sqlite3'
-    run = _Run(config, pipeline, summary, BagWriter(output, storage))
+    run = _Run(config, pipeline, summary, BagWriter(output, storage), on_frame)
     progress = progress_bar(summary.frames_total, 'frame', stream=progress_stream)
     start_s = time.monotonic()
     try:
@@ -392,8 +395,9 @@ class _Run:
     """The output side of one run: the bag writer, the exporter and the summary's counts."""
 
     def __init__(self, config: BagProcessConfig, pipeline, summary: BagSummary,
-                 writer: BagWriter):
+                 writer: BagWriter, on_frame=None):
         self.config, self.summary, self.writer = config, summary, writer
+        self.on_frame = on_frame
         self.processor = _FrameProcessor(pipeline, config)
         self.out_topics = [(topic, f'/{config.node_name}/{topic.name}')  # as the node's
                            for topic in OUTPUT_TOPICS
@@ -434,6 +438,8 @@ class _Run:
         self._write_results(messages, message.timestamp_ns)
         if self.exporter is not None:
             self.exporter.write(summary.frames, message, msg.header, result, overlay)
+        if self.on_frame is not None:
+            self.on_frame(summary.frames, message, msg.header, result)
         summary.frames += 1
         summary.with_hand += messages.joint_state is not None
         summary.with_object += result.object_mesh is not None
@@ -463,6 +469,8 @@ class _Run:
         self._marker_ids = 1
         if self.exporter is not None:
             self.exporter.write(summary.frames, message, header, None, None)
+        if self.on_frame is not None:
+            self.on_frame(summary.frames, message, header, None)
         summary.bad_frames += 1
         summary.frames += 1
 

@@ -93,8 +93,10 @@ def _raise_keyboard_interrupt(signum, frame):
 
 
 def register(subparsers) -> None:
-    """Add `bag` and `play` to an `ihoi` parser's subcommands."""
+    """Add `bag`, `batch` and `play` to an `ihoi` parser's subcommands."""
+    from ihoi_ros.batch import add_parser as add_batch_parser
     _add_bag_parser(subparsers)
+    add_batch_parser(subparsers)
     _add_play_parser(subparsers)
 
 
