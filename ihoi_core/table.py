@@ -79,12 +79,16 @@ def frame_rows(bag: str, frame: int, stamp_ns: int, bag_time_ns: int,
 
 
 def schema():
-    """The pyarrow schema of COLUMNS, with the joint and keypoint names as metadata."""
+    """The pyarrow schema of COLUMNS, with the joint and keypoint names as metadata.
+
+    The vectors are variable-size lists of the size COLUMNS gives: Parquet cannot write a null
+    fixed-size list (the row of a frame without a hand).
+    """
     import pyarrow as pa
     fields = []
     for name, (type_name, size, _) in COLUMNS.items():
         value_type = getattr(pa, type_name)()
-        fields.append(pa.field(name, pa.list_(value_type, size) if size else value_type))
+        fields.append(pa.field(name, pa.list_(value_type) if size else value_type))
     return pa.schema(fields, metadata={'ihoi.joint_names': json.dumps(ARTICULATION_NAMES),
                                        'ihoi.keypoint_names': json.dumps(KEYPOINT_NAMES)})
 
@@ -97,8 +101,6 @@ def write_table(path: Path, rows: list[dict]) -> None:
     columns = {}
     for field in table_schema:
         values = [row.get(field.name) for row in rows]
-        if pa.types.is_fixed_size_list(field.type):
-            values = [None if v is None else v.tolist() for v in values]
         columns[field.name] = pa.array(values, type=field.type)
     pq.write_table(pa.table(columns, schema=table_schema), str(path))
 

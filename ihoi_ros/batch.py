@@ -240,7 +240,7 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
                 progress.update(1)
             elapsed = time.monotonic() - start_s
             progress.set_postfix_str(f'{frames} frames, {frames / max(elapsed, 1e-9):.1f} '
-                                     f'frames/s, {result.count("failed")} failed')
+                                     f'frames/s, {result.count("failed")} failed', refresh=False)
     except KeyboardInterrupt:
         result.interrupted = True
         result.records += _cancel(pending, output)
