@@ -326,13 +326,15 @@ def run_bag_task(job: dict, factory, config: BatchConfig) -> dict:
     """One bag in a Ray worker: process_bag into bags/<name>/, its table and its done record
     (none when interrupted). Every error becomes the record's status 'failed' and its text."""
     bag_dir = Path(config.output) / 'bags' / job['bag']
-    record = {**job, 'status': 'failed', 'error': '', 'worker_pid': os.getpid()}
+    record = {**job, 'status': 'failed', 'error': '', 'worker_pid': os.getpid(),
+              'started_unix_s': round(time.time(), 3), 'model_load_s': 0.0}
     start_s = time.monotonic()
     try:
         if factory in _PIPELINES:
             pipeline = _PIPELINES[factory]
         else:
             pipeline = factory()
+            record['model_load_s'] = round(time.monotonic() - start_s, 3)
             if getattr(factory, 'reusable', True):
                 _PIPELINES[factory] = pipeline
         try:
@@ -344,7 +346,8 @@ def run_bag_task(job: dict, factory, config: BatchConfig) -> dict:
         record.update(status='interrupted', error='interrupted (Ctrl-C)')
     except Exception as error:  # noqa: BLE001 (any failure of one bag is that bag's record)
         record['error'] = f'{type(error).__name__}: {error}'
-    record['wall_s'] = round(time.monotonic() - start_s, 3)
+    record['wall_s'] = round(time.monotonic() - start_s, 3)  # the model load included
+    record['ended_unix_s'] = round(time.time(), 3)
     record['worker_peak_rss_mib'] = round(
         resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     if record['status'] != 'interrupted':
