@@ -328,7 +328,7 @@ def run_bag_task(job: dict, factory, config: BatchConfig) -> dict:
     bag_dir = Path(config.output) / 'bags' / job['bag']
     record = {**job, 'status': 'failed', 'error': '', 'worker_pid': os.getpid(),
               'started_unix_s': round(time.time(), 3), 'model_load_s': 0.0}
-    start_s = time.monotonic()
+    start_s, start_cpu_s = time.monotonic(), _cpu_s()
     try:
         if factory in _PIPELINES:
             pipeline = _PIPELINES[factory]
@@ -348,6 +348,7 @@ def run_bag_task(job: dict, factory, config: BatchConfig) -> dict:
         record['error'] = f'{type(error).__name__}: {error}'
     record['wall_s'] = round(time.monotonic() - start_s, 3)  # the model load included
     record['ended_unix_s'] = round(time.time(), 3)
+    record['cpu_s'] = round(_cpu_s() - start_cpu_s, 3)  # all the worker's threads
     record['worker_peak_rss_mib'] = round(
         resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     if record['status'] != 'interrupted':
@@ -396,6 +397,11 @@ def _process(job: dict, pipeline, config: BatchConfig, bag_dir: Path) -> dict:
             **{key: values[key] for key in ('image_topic', 'frames', 'frames_total',
                                             'with_hand', 'with_object', 'bad_frames',
                                             'frames_per_s', 'notes')}}
+
+
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _write_record(bag_dir: Path, record: dict) -> None:

@@ -79,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
                        'tasks_s': round(span_s, 2),
                        'tasks_frames_per_s': round(frames / span_s, 3),
                        'model_loads': len(loads), 'model_load_s': max(loads, default=0.0),
+                       # cores the workers kept busy between the first bag's start and the end
+                       'cores_busy': round(sum(r['cpu_s'] for r in result.records) / span_s, 2),
+                       'cpu_s_per_frame': round(sum(r['cpu_s'] for r in result.records)
+                                                / max(frames, 1), 3),
                        'worker_peak_rss_mib': peak,
                        'failed': result.count('failed')}
                 runs.append(run)
