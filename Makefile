@@ -15,8 +15,8 @@ $(STAMP): requirements.txt setup.py
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	@# MediaPipe without its declared extras (jax, opencv-contrib, ...): see docs/usage.md (Installing without make).
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps mediapipe==0.10.21
-	@# The package with the research extras (data engine, evaluation) and pytest: setup.py.
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[data,eval,test]'
+	@# The package with the extras (data engine, evaluation, ihoi batch) and pytest: setup.py.
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[data,eval,batch,test]'
 	@touch $@
 
 test: setup

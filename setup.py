@@ -8,14 +8,18 @@ from glob import glob
 from setuptools import find_packages, setup
 
 PACKAGE = 'ihoi_ros'
-# Research-only dependencies, pinned: `pip install -e .[data,eval]`. The runtime's pins are in
-# requirements.txt; the node and `ihoi reconstruct` / `ihoi bag` need none of these.
+# Research-only and optional dependencies, pinned: `pip install -e .[data,eval,batch]`. The
+# runtime's pins are in requirements.txt; the node and `ihoi reconstruct` / `ihoi bag` need none
+# of these.
 EXTRAS = {
     # ihoi_core.data: exact mesh SDF and winding numbers, Embree ray casting, quadric
     # simplification (pure PyPI wheels, no Debian packages).
     'data': ['libigl==2.6.3', 'embreex==4.4.0.post1', 'fast-simplification==0.2.0'],
     # ihoi_core.evaluation: physics of the simulation-displacement metric (`ihoi eval-refine`).
     'eval': ['pybullet==3.2.7'],
+    # `ihoi batch`: many bags on Ray, Parquet tables (pyarrow 22+ needs NumPy 2, which MediaPipe
+    # 0.10.21 cannot use).
+    'batch': ['ray==2.60.0', 'pyarrow==21.0.0'],
     'test': ['pytest==8.3.3'],
 }
 

@@ -9,7 +9,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 ROOMS = ('ihoi_core.data', 'ihoi_core.training', 'ihoi_core.evaluation')
-RESEARCH_PACKAGES = ('pybullet', 'embreex', 'embree', 'pyembree', 'igl', 'fast_simplification')
+# The extras' packages: research (data, eval) and `ihoi batch` (ray, pyarrow).
+RESEARCH_PACKAGES = ('pybullet', 'embreex', 'embree', 'pyembree', 'igl', 'fast_simplification',
+                     'ray', 'pyarrow')
 
 # In a fresh interpreter: the node with its default parameters, one image of the shipped sample
 # through ROS (a probe publishes it, an in-process executor spins both), then sys.modules.

@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 import pytest
 import trimesh
 
-from test_bag import IMAGE_TOPIC, SIZE, START_NS, _truncate, write_input_bag
+from test_bag import SIZE, START_NS, _truncate, write_input_bag
 from ihoi_core.table import COLUMNS, JOINTS, KEYPOINTS, NO_HAND, NOT_CHOSEN
 from ihoi_core.types import CameraIntrinsics, HandObject, HandResult, ObjectMesh, PipelineResult
 from ihoi_ros.bag_io import BagWriter
@@ -143,7 +143,8 @@ def test_three_bags_one_damaged_one_without_images_on_two_workers(tmp_path, ray_
         'good': 'complete', 'mcap': 'complete', 'damaged': 'partial', 'no_image': 'failed'}
     assert result.exit_code == 1 and not result.interrupted
     failed = records[names['no_image']]['error']
-    assert 'no Image or CompressedImage topic' in failed and '/notes (std_msgs/msg/String)' in failed
+    assert 'no Image or CompressedImage topic' in failed
+    assert '/notes (std_msgs/msg/String)' in failed
     assert 'is damaged' in records[names['damaged']]['error']
     # the model was built once per worker process, not once per bag
     pids = {int(build.name.split('-')[0]) for build in builds.iterdir()}
