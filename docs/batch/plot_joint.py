@@ -1,6 +1,6 @@
 """Reader example for an `ihoi batch` dataset: one joint angle over time, per bag.
 
-    python docs/batch/plot_joint.py OUT/frames.parquet index1_z plot.png
+    python docs/batch/plot_joint.py OUT/frames.parquet index_pip_y plot.png
 """
 import json
 import sys

@@ -274,3 +274,10 @@ def test_bad_inputs_and_a_foreign_output_folder_are_refused_before_any_work(tmp_
     assert 'not an ihoi batch output' in capsys.readouterr().err
     assert sorted(p.name for p in (tmp_path / 'other_bag').iterdir()) == [
         'metadata.yaml', 'other_bag.db3']
+
+
+def test_the_docs_list_every_column_of_the_table():
+    text = (REPO / 'docs' / 'batch.md').read_text()
+    listed = [line.split('|')[1].strip().strip('`') for line in text.splitlines()
+              if line.startswith('| `')]
+    assert [name for name in listed if name in COLUMNS] == list(COLUMNS)
