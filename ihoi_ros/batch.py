@@ -59,6 +59,10 @@ class BatchConfig:
     cx: float = 0.0
     cy: float = 0.0
 
+    def __post_init__(self):
+        if self.workers < 1:
+            raise BatchInputError(f'--workers must be at least 1, got {self.workers}')
+
 
 @dataclass(frozen=True)
 class PipelineFactory:
@@ -224,10 +228,14 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
         else:
             jobs.append({'input': str(bag), 'bag': name})
     start_s = time.monotonic()
-    temp_dir = _start_ray(config) if jobs else None
+    # a local Ray's logs and sockets: a folder of ours under /tmp (Ray's socket paths are short)
+    temp_dir = tempfile.mkdtemp(prefix='ihoi_ray_', dir='/tmp') \
+        if jobs and not config.address else ''
     progress = progress_bar(len(bags), 'bag', initial=result.skipped, stream=stream)
     pending = {}
     try:
+        if jobs:
+            _start_ray(config, temp_dir)
         task = ray.remote(num_cpus=1, max_retries=0)(run_bag_task)
         pending = {task.remote(job, factory, config): job for job in jobs}
         frames = 0
@@ -246,8 +254,9 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
         result.records += _cancel(pending, output)
     finally:
         progress.close()
-        if temp_dir is not None:
-            ray.shutdown()
+        if ray.is_initialized():
+            ray.shutdown()  # a local Ray stops; a cluster is only disconnected from
+        if temp_dir:
             shutil.rmtree(temp_dir, ignore_errors=True)
     result.wall_s = time.monotonic() - start_s
     order = {bag_name(bag): index for index, bag in enumerate(bags)}
@@ -256,19 +265,15 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
     return result
 
 
-def _start_ray(config: BatchConfig) -> str:
-    """Connect to `config.address`, or start a local Ray (logs and sockets in a temp folder
-    under /tmp that is removed with it); returns that folder ('' for a cluster)."""
+def _start_ray(config: BatchConfig, temp_dir: str) -> None:
+    """Connect to `config.address`, or start a local Ray with `config.workers` CPUs, its logs
+    and sockets in `temp_dir`."""
     import ray
     if config.address:
         ray.init(address=config.address, log_to_driver=False, logging_level='WARNING')
-        return ''
-    if config.workers < 1:
-        raise BatchInputError(f'--workers must be at least 1, got {config.workers}')
-    temp_dir = tempfile.mkdtemp(prefix='ihoi_ray_', dir='/tmp')  # Ray's socket paths are short
-    ray.init(address='local', num_cpus=config.workers, include_dashboard=False,
-             log_to_driver=False, logging_level='WARNING', _temp_dir=temp_dir)
-    return temp_dir
+    else:
+        ray.init(address='local', num_cpus=config.workers, include_dashboard=False,
+                 log_to_driver=False, logging_level='WARNING', _temp_dir=temp_dir)
 
 
 def _collect(ref, job: dict, output: Path) -> dict:
@@ -453,7 +458,7 @@ def add_parser(subparsers) -> None:
 
 def cmd_batch(args) -> int:
     from ihoi_core.cli import pipeline_settings
-    config = BatchConfig(
+    values = dict(
         inputs=tuple(args.inputs), output=args.output, workers=args.workers,
         address=args.address, image_topic=args.image_topic,
         camera_info_topic=args.camera_info_topic, node_name=args.node_name,
@@ -461,9 +466,14 @@ def cmd_batch(args) -> int:
         skip_bad_frames=args.skip_bad_frames, fx=args.fx or 0.0, fy=args.fy or 0.0,
         cx=args.cx or 0.0, cy=args.cy or 0.0)
     try:
+        config = BatchConfig(**values)
         result = run_batch(config, PipelineFactory(pipeline_settings(args)))
     except BatchInputError as error:
         print(f'ihoi batch: error: {error}', file=sys.stderr)
         return 2
+    except ConnectionError as error:  # --address: no cluster there
+        print(f'ihoi batch: error: cannot reach the Ray cluster {args.address}: {error}',
+              file=sys.stderr)
+        return 1
     print(result.text())
     return result.exit_code

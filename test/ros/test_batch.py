@@ -98,7 +98,6 @@ def ray_env(monkeypatch):
     marker = uuid.uuid4().hex
     monkeypatch.setenv('PYTHONPATH', os.pathsep.join([str(REPO), str(HERE)]))
     monkeypatch.setenv(MARKER_VARIABLE, marker)
-    monkeypatch.setenv('RAY_AUTH_MODE', 'disabled')
     yield marker
     assert processes_with(marker) == [], 'Ray processes left running'
 
