@@ -99,6 +99,9 @@ def ray_env(monkeypatch):
     monkeypatch.setenv('PYTHONPATH', os.pathsep.join([str(REPO), str(HERE)]))
     monkeypatch.setenv(MARKER_VARIABLE, marker)
     yield marker
+    deadline = time.monotonic() + 10.0  # a killed process may take a moment to be reaped
+    while processes_with(marker) and time.monotonic() < deadline:
+        time.sleep(0.2)
     assert processes_with(marker) == [], 'Ray processes left running'
 
 
