@@ -5,6 +5,7 @@ pixel is v has v // 100 hands with values derived from v and the hand index. Ray
 this module by name, so test/ros goes on their PYTHONPATH. Every Ray process of a test carries a
 marker in its environment, by which the test checks that none is left afterwards.
 """
+import io
 import json
 import os
 import signal
@@ -136,7 +137,7 @@ def test_three_bags_one_damaged_one_without_images_on_two_workers(tmp_path, ray_
     builds.mkdir()
     output = tmp_path / 'out'
     result = run_batch(BatchConfig(inputs=(str(inputs),), output=str(output), workers=2),
-                       CountedHandsFactory(str(builds)), stream=open(os.devnull, 'w'))
+                       CountedHandsFactory(str(builds)), stream=io.StringIO())
 
     names = {bag.name: bag_name(bag) for bag in find_bags([str(inputs)])}
     assert sorted(names) == ['damaged', 'good', 'mcap', 'no_image']
@@ -211,11 +212,11 @@ def test_three_bags_one_damaged_one_without_images_on_two_workers(tmp_path, ray_
 
 
 _INTERRUPTED_RUN = '''
-import os, sys
+import io, sys
 from test_batch import CountedHandsFactory
 from ihoi_ros.batch import BatchConfig, run_batch
 result = run_batch(BatchConfig(inputs=(sys.argv[1],), output=sys.argv[2], workers=2),
-                   CountedHandsFactory(sys.argv[3], delay_s=0.3), stream=open(os.devnull, 'w'))
+                   CountedHandsFactory(sys.argv[3], delay_s=0.3), stream=io.StringIO())
 print('exit', result.exit_code, ','.join(r['status'] for r in result.records), flush=True)
 '''
 
@@ -245,7 +246,7 @@ def test_ctrl_c_keeps_finished_bags_and_a_rerun_does_only_the_rest(tmp_path, ray
     for build in builds.iterdir():
         build.unlink()
     result = run_batch(BatchConfig(inputs=(str(inputs),), output=str(output), workers=2),
-                       CountedHandsFactory(str(builds)), stream=open(os.devnull, 'w'))
+                       CountedHandsFactory(str(builds)), stream=io.StringIO())
     assert result.exit_code == 0 and result.skipped == len(finished)
     assert [record['status'] for record in result.records] == ['complete'] * 5
     # the finished bags were not redone: their done records are the first run's
