@@ -10,8 +10,11 @@ dataset `frames.parquet` (every finished bag's rows) and `summary.json`.
 Resuming: a bag whose done record says complete or partial (damaged input: the frames before the
 damage) is skipped on a rerun; a failed bag is tried again (it fails fast), and a bag that was
 interrupted has no record and is redone, its earlier output replaced through process_bag's own
-overwrite checks. Ctrl-C cancels the tasks (each running bag closes its output), keeps the
-finished bags and writes the dataset table of what is done.
+overwrite checks. Ctrl-C stops the tasks through a stop request in the output folder (the
+workers see it at their next frame: each running bag closes its output, a bag not yet started
+is not started), keeps the finished bags and writes the dataset table of what is done. The
+stop request is a file rather than ray.cancel: cancelling a task that is just completing
+aborts Ray 2.60's driver ("Tried to complete task that was not pending"), leaving Ray running.
 """
 from __future__ import annotations
 
@@ -32,6 +35,7 @@ BATCH_MARKER = 'batch.json'  # written first into a batch output folder: marks i
 DONE_RECORD = 'done.json'  # per bag, once it ended (complete, partial or failed)
 FINISHED = ('complete', 'partial')  # statuses a rerun skips
 BAG_SUFFIXES = ('.db3', '.mcap')
+STOP_REQUEST = 'stop.request'  # in the output folder while Ctrl-C stops the workers
 CANCEL_WAIT_S = 30.0  # after Ctrl-C, how long running bags get to close their outputs
 
 
@@ -217,6 +221,8 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
     output = Path(config.output)
     bags = find_bags(config.inputs, exclude=output)
     open_output(output)
+    stop_request = output / STOP_REQUEST
+    stop_request.unlink(missing_ok=True)  # left by a run that died while stopping
     result = BatchResult(str(output))
     jobs = []
     for bag in bags:
@@ -251,9 +257,11 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
                                      f'frames/s, {result.count("failed")} failed', refresh=False)
     except KeyboardInterrupt:
         result.interrupted = True
-        result.records += _cancel(pending, output)
+        stop_request.touch()
+        result.records += _stop(pending)
     finally:
         progress.close()
+        stop_request.unlink(missing_ok=True)
         if ray.is_initialized():
             ray.shutdown()  # a local Ray stops; a cluster is only disconnected from
         if temp_dir:
@@ -288,12 +296,10 @@ def _collect(ref, job: dict, output: Path) -> dict:
         return record
 
 
-def _cancel(pending: dict, output: Path) -> list[dict]:
-    """Ctrl-C: cancel every task (a running bag gets KeyboardInterrupt and closes its output),
-    then wait a while for the running ones to end."""
+def _stop(pending: dict) -> list[dict]:
+    """Ctrl-C, after the stop request was made: wait a while for the tasks to end (running bags
+    close their outputs, the others return at once); the rest go with Ray's shutdown."""
     import ray
-    for ref in pending:
-        ray.cancel(ref)
     records = []
     deadline = time.monotonic() + CANCEL_WAIT_S
     while pending and time.monotonic() < deadline:
@@ -302,8 +308,9 @@ def _cancel(pending: dict, output: Path) -> list[dict]:
             job = pending.pop(ref)
             try:
                 records.append(ray.get(ref))
-            except ray.exceptions.RayError:  # cancelled before it started
-                records.append({**job, 'status': 'not started'})
+            except ray.exceptions.RayError as error:  # a worker that died (SIGINT to all)
+                records.append({**job, 'status': 'interrupted',
+                                'error': type(error).__name__})
     return records + [{**job, 'status': 'interrupted'} for job in pending.values()]
 
 
@@ -331,6 +338,9 @@ def run_bag_task(job: dict, factory, config: BatchConfig) -> dict:
     """One bag in a Ray worker: process_bag into bags/<name>/, its table and its done record
     (none when interrupted). Every error becomes the record's status 'failed' and its text."""
     bag_dir = Path(config.output) / 'bags' / job['bag']
+    stop_request = Path(config.output) / STOP_REQUEST
+    if stop_request.exists():
+        return {**job, 'status': 'not started'}
     record = {**job, 'status': 'failed', 'error': '', 'worker_pid': os.getpid(),
               'started_unix_s': round(time.time(), 3), 'model_load_s': 0.0}
     start_s, start_cpu_s = time.monotonic(), _cpu_s()
@@ -343,7 +353,7 @@ def run_bag_task(job: dict, factory, config: BatchConfig) -> dict:
             if getattr(factory, 'reusable', True):
                 _PIPELINES[factory] = pipeline
         try:
-            record.update(_process(job, pipeline, config, bag_dir))
+            record.update(_process(job, pipeline, config, bag_dir, stop_request))
         finally:
             if factory not in _PIPELINES and hasattr(pipeline, 'close'):
                 pipeline.close()
@@ -361,7 +371,8 @@ def run_bag_task(job: dict, factory, config: BatchConfig) -> dict:
     return record
 
 
-def _process(job: dict, pipeline, config: BatchConfig, bag_dir: Path) -> dict:
+def _process(job: dict, pipeline, config: BatchConfig, bag_dir: Path,
+             stop_request: Path) -> dict:
     from ihoi_core.table import frame_rows, write_table
     from ihoi_ros.bag_io import BagReader
     from ihoi_ros.bag_process import BagProcessConfig, choose_topics, process_bag
@@ -379,6 +390,8 @@ def _process(job: dict, pipeline, config: BatchConfig, bag_dir: Path) -> dict:
     relative = f'bags/{job["bag"]}/frames'
 
     def on_frame(frame, message, header, result):
+        if stop_request.exists():  # Ctrl-C in the driver: process_bag closes its outputs
+            raise KeyboardInterrupt
         stamp_ns = int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
         rows.extend(frame_rows(job['bag'], frame, stamp_ns, message.timestamp_ns, result,
                                f'{relative}/{frame:06d}', config.mesh_format))
