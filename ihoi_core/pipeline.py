@@ -165,7 +165,7 @@ class Pipeline:
         c_keypoints = posed_keypoints(out.articulation, hand.scale, out.c_T_w, left)
         fit = HandFit(out.articulation, hand.scale, out.c_T_w, c_keypoints,
                       reprojection_error(intrinsics, c_keypoints, hand.keypoints_2d))
-        return self._hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit)
+        return self.hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit)
 
     def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics) -> HandResult:
         fit = fit_hand(det.keypoints_2d, det.world_keypoints, det.handedness, intrinsics,
@@ -177,9 +177,9 @@ class Pipeline:
             if other_fit.reprojection_error_px < fit.reprojection_error_px:
                 det = HandDetection(det.keypoints_2d, det.world_keypoints, other, 1.0 - det.score)
                 fit = other_fit
-        return self._hand_result(det.handedness, det.score, det.keypoints_2d, fit)
+        return self.hand_result(det.handedness, det.score, det.keypoints_2d, fit)
 
-    def _hand_result(self, handedness: str, score: float, keypoints_2d: np.ndarray,
+    def hand_result(self, handedness: str, score: float, keypoints_2d: np.ndarray,
                      fit: HandFit) -> HandResult:
         """The HandResult of a fit: the posed mesh in the camera frame, mirrored for a left hand."""
         w_vertices = self.mesh.pose_np(fit.articulation, fit.scale)

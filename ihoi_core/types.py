@@ -111,6 +111,7 @@ class HandResult:
     reprojection_error_px: float  # mean distance between projected fitted and detected keypoints
     c_mesh_vertices: np.ndarray  # (V, 3) posed hand surface, camera frame, metres
     mesh_faces: np.ndarray  # (F, 3) int32 triangle indices, outward normals
+    track_id: int | None = None  # the same hand's id over a stream's frames (video.py), or None
 
     @property
     def box_size_px(self) -> float:

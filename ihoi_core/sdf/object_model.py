@@ -134,23 +134,32 @@ class SDFObjectModel:
             if not (grid < 0).any() and cfg.fallback_band_factor != cfg.band_factor:
                 grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution,
                                       cfg.levels, cfg.fallback_band_factor, cfg.max_points)
-        mesh, status = mesh_from_grid(grid)
+        mesh, status = grid_mesh(grid, hand, encoded.mirrored, cfg.max_gap_to_hand_m)
         if mesh is None:
             return None, status, None
-        n_verts, faces = mesh
-        w_verts = n_verts.astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W
-        if encoded.mirrored:
-            w_verts = w_verts @ MIRROR_WRIST
-            faces = faces[:, ::-1]
-        c_T_w = np.asarray(hand.c_T_w, np.float64)
-        c_verts = w_verts @ c_T_w[:3, :3].T + c_T_w[:3, 3]
-        if not np.isfinite(c_verts).all():
-            return None, 'non-finite mesh vertices (bad hand transform?)', None
-        if cfg.max_gap_to_hand_m is not None:
-            c_verts, faces = keep_components_near(c_verts, faces, hand.c_mesh_vertices,
-                                                  cfg.max_gap_to_hand_m)
-        mesh = ObjectMesh(c_verts.astype(np.float32), np.ascontiguousarray(faces, np.int32))
-        return mesh, 'ok', FixedField(grid, c_T_w, encoded)
+        return mesh, 'ok', FixedField(grid, np.asarray(hand.c_T_w, np.float64), encoded)
+
+
+def grid_mesh(grid: np.ndarray, hand: HandResult, mirrored: bool,
+              max_gap_to_hand_m: float | None) -> tuple[ObjectMesh | None, str]:
+    """The camera-frame mesh of an SDF grid over `hand`'s normalized box (right-hand view when
+    mirrored), or None and the reason."""
+    mesh, status = mesh_from_grid(grid)
+    if mesh is None:
+        return None, status
+    n_verts, faces = mesh
+    w_verts = n_verts.astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W
+    if mirrored:
+        w_verts = w_verts @ MIRROR_WRIST
+        faces = faces[:, ::-1]
+    c_T_w = np.asarray(hand.c_T_w, np.float64)
+    c_verts = w_verts @ c_T_w[:3, :3].T + c_T_w[:3, 3]
+    if not np.isfinite(c_verts).all():
+        return None, 'non-finite mesh vertices (bad hand transform?)'
+    if max_gap_to_hand_m is not None:
+        c_verts, faces = keep_components_near(c_verts, faces, hand.c_mesh_vertices,
+                                              max_gap_to_hand_m)
+    return ObjectMesh(c_verts.astype(np.float32), np.ascontiguousarray(faces, np.int32)), 'ok'
 
 
 class FixedField:

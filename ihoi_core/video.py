@@ -1,0 +1,159 @@
+"""The pipeline over a video stream: track ids, smoothed hands and the fused object per track.
+
+`VideoPipeline` wraps a (stateless, per-image) Pipeline and keeps the state of ONE camera
+stream: the hand tracker, one smoother and one fused object per track. Frames must come in stamp
+order; a stamp going backwards or a long gap (a looping bag) starts afresh.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ihoi_core.fusion import FusedObject, FusionConfig
+from ihoi_core.geometry import invert_transform
+from ihoi_core.hand_fit import HandFit, posed_keypoints, reprojection_error
+from ihoi_core.smoothing import HandSmoother, SmoothingConfig
+from ihoi_core.tracking import HandTracker, TrackerConfig
+from ihoi_core.types import (CameraIntrinsics, HandObject, HandResult, ObjectMesh,
+                             PipelineResult)
+
+_MIN_DT_S = 1e-3  # frames with the same stamp are filtered as 1 ms apart
+
+
+@dataclass(frozen=True)
+class VideoConfig:
+    """What the video layer does on top of the per-image pipeline."""
+
+    tracks: bool = True  # False: no track ids, smoothing or fusion (the per-image results)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+
+class GridRecorder:
+    """An object model that passes through and keeps each hand's SDF grid of this frame (the
+    fusion's input), keyed by the hand object's id."""
+
+    def __init__(self, model):
+        self.model = model
+        self.grids: dict[int, tuple[np.ndarray, bool]] = {}  # id(hand) -> (grid, mirrored)
+
+    def reconstruct(self, image_rgb, intrinsics, hand):
+        mesh, status, _ = self.reconstruct_with_field(image_rgb, intrinsics, hand)
+        return mesh, status
+
+    def reconstruct_with_field(self, image_rgb, intrinsics, hand, previous=None):
+        mesh, status, sdf = self.model.reconstruct_with_field(image_rgb, intrinsics, hand,
+                                                              previous)
+        if sdf is not None:
+            self.grids[id(hand)] = (sdf.grid, sdf.encoded.mirrored)
+        return mesh, status, sdf
+
+    def take(self) -> dict[int, tuple[np.ndarray, bool]]:
+        grids, self.grids = self.grids, {}
+        return grids
+
+    def __getattr__(self, name):  # warm_up, config, ...
+        return getattr(self.model, name)
+
+
+@dataclass
+class _TrackState:
+    smoother: HandSmoother
+    fused: FusedObject
+    handedness: str
+    last_stamp_s: float
+
+
+class VideoPipeline:
+    """Pipeline + per-stream state. Call with each frame and its stamp (seconds)."""
+
+    def __init__(self, pipeline, config: VideoConfig = VideoConfig()):
+        self.pipeline = pipeline
+        self.config = config
+        self.tracker = HandTracker(config.tracker)
+        self.states: dict[int, _TrackState] = {}
+        self.recorder = None
+        model = pipeline.object_model
+        if (config.tracks and config.fusion.enabled and model is not None
+                and hasattr(model, 'reconstruct_with_field')):
+            self.recorder = GridRecorder(model)
+            pipeline.object_model = self.recorder
+
+    def __call__(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics | None = None,
+                 stamp_s: float = 0.0) -> PipelineResult:
+        result = self.pipeline(image_rgb, intrinsics)
+        grids = self.recorder.take() if self.recorder is not None else {}
+        if not self.config.tracks:
+            return result
+        start = time.perf_counter()
+        self.update(result, stamp_s, grids)
+        result.timings_ms['video'] = (time.perf_counter() - start) * 1000.0
+        result.timings_ms['total'] += result.timings_ms['video']
+        return result
+
+    def reset(self) -> None:
+        """Forget every track (e.g. the stream restarted)."""
+        self.tracker.reset()
+        self.states.clear()
+
+    def update(self, result: PipelineResult, stamp_s: float,
+               grids: dict[int, tuple[np.ndarray, bool]]) -> None:
+        """Give `result`'s hands their track ids, smooth them and fuse their objects (in place)."""
+        assignment = self.tracker.update(result.hands, stamp_s)
+        if assignment.reset:
+            self.states.clear()
+        for track_id in assignment.ended:
+            self.states.pop(track_id, None)
+        new_hands = {}
+        for hand, track_id, new in zip(result.hands, assignment.track_ids, assignment.new):
+            state = self.states.get(track_id)
+            if new or state is None or state.handedness != hand.handedness:
+                state = _TrackState(HandSmoother(self.config.smoothing),
+                                    FusedObject(self.config.fusion), hand.handedness, stamp_s)
+                self.states[track_id] = state
+            new_hands[id(hand)] = self._smoothed(hand, track_id, state, stamp_s,
+                                                 result.intrinsics)
+            state.last_stamp_s = stamp_s
+        result.objects = [self._object(item, new_hands[id(item.hand)], grids.get(id(item.hand)))
+                          for item in result.objects]
+        result.hands = [new_hands[id(hand)] for hand in result.hands]
+
+    def _smoothed(self, hand: HandResult, track_id: int, state: _TrackState, stamp_s: float,
+                  intrinsics: CameraIntrinsics) -> HandResult:
+        if not self.config.smoothing.enabled:
+            return replace(hand, track_id=track_id)
+        dt_s = max(stamp_s - state.last_stamp_s, _MIN_DT_S)
+        articulation, scale, c_T_w = state.smoother(hand.articulation, hand.scale, hand.c_T_w,
+                                                    dt_s)
+        left = hand.handedness == 'left'
+        c_keypoints = posed_keypoints(articulation, scale, c_T_w, left)
+        fit = HandFit(articulation, scale, c_T_w, c_keypoints,
+                      reprojection_error(intrinsics, c_keypoints, hand.keypoints_2d))
+        smoothed = self.pipeline.hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit)
+        return replace(smoothed, track_id=track_id)
+
+    def _object(self, item: HandObject, hand: HandResult,
+                grid: tuple[np.ndarray, bool] | None) -> HandObject:
+        """The object of `item` for the smoothed `hand`: fused when a grid was recorded, else
+        the per-frame mesh moved with the hand."""
+        if grid is not None and self.config.fusion.enabled:
+            from ihoi_core.sdf.object_model import grid_mesh
+            state = self.states[hand.track_id]
+            fused = state.fused.add(grid[0], hand.articulation, hand.score)
+            max_gap = self.recorder.model.config.max_gap_to_hand_m
+            mesh, status = grid_mesh(fused, hand, grid[1], max_gap)
+            return HandObject(hand, mesh, status)
+        return HandObject(hand, _moved(item.mesh, item.hand.c_T_w, hand.c_T_w), item.status)
+
+
+def _moved(mesh: ObjectMesh | None, c_T_w_old: np.ndarray, c_T_w_new: np.ndarray
+           ) -> ObjectMesh | None:
+    """A camera-frame mesh that was attached to a hand at c_T_w_old, with the hand at c_T_w_new."""
+    if mesh is None:
+        return None
+    new_T_old = np.asarray(c_T_w_new) @ invert_transform(np.asarray(c_T_w_old, np.float64))
+    c_verts = mesh.c_vertices @ new_T_old[:3, :3].T + new_T_old[:3, 3]
+    return ObjectMesh(c_verts.astype(np.float32), mesh.faces)
