@@ -1,0 +1,57 @@
+"""Fusing SDF grids: two noisy spheres average closer to the sphere; a grasp change resets."""
+import numpy as np
+
+from ihoi_core.fusion import FusedObject, FusionConfig
+from ihoi_core.sdf.meshing import grid_axis
+
+RES = 33
+
+
+def _sphere_grid(radius: float, centre=(0.0, 0.0, 0.0)) -> np.ndarray:
+    axis = grid_axis(RES)
+    points = np.stack(np.meshgrid(axis, axis, axis, indexing='ij'), -1)
+    return (np.linalg.norm(points - np.asarray(centre), axis=-1) - radius).astype(np.float32)
+
+
+def _surface_error(grid: np.ndarray, truth: np.ndarray) -> float:
+    near = np.abs(truth) < 0.1
+    return float(np.abs(grid[near] - truth[near]).mean())
+
+
+def test_fusing_two_noisy_grids_is_closer_to_the_sphere_than_either():
+    rng = np.random.default_rng(3)
+    truth = _sphere_grid(0.5)
+    noisy = [truth + rng.normal(0.0, 0.03, truth.shape).astype(np.float32) for _ in range(2)]
+    fused = FusedObject(FusionConfig(truncation=1.0))
+    for grid in noisy:
+        out = fused.add(grid, np.zeros((15, 3)))
+    errors = [_surface_error(g, truth) for g in noisy]
+    assert _surface_error(out, truth) < 0.8 * min(errors)
+    assert fused.frames == 2 and fused.resets == 0
+
+
+def test_a_large_articulation_change_resets():
+    fused = FusedObject(FusionConfig(max_articulation_change_rad=0.25))
+    fused.add(_sphere_grid(0.5), np.zeros((15, 3)))
+    fused.add(_sphere_grid(0.5), np.full((15, 3), 0.05))  # 0.09 rad per joint: same grasp
+    assert fused.frames == 2
+    out = fused.add(_sphere_grid(0.3), np.full((15, 3), 0.3))  # 0.52 rad per joint
+    assert fused.resets == 1 and fused.frames == 1
+    assert np.allclose(out, np.clip(_sphere_grid(0.3), -0.1, 0.1))
+
+
+def test_an_object_moved_in_the_hand_resets():
+    fused = FusedObject(FusionConfig(min_occupancy_iou=0.3))
+    fused.add(_sphere_grid(0.3, (-0.5, 0.0, 0.0)), np.zeros((15, 3)))
+    fused.add(_sphere_grid(0.3, (0.5, 0.0, 0.0)), np.zeros((15, 3)))  # no overlap
+    assert fused.resets == 1 and fused.frames == 1
+
+
+def test_the_weight_is_capped_so_old_frames_fade():
+    fused = FusedObject(FusionConfig(max_weight=4.0, truncation=2.0,
+                                     min_occupancy_iou=0.0))
+    for _ in range(10):
+        fused.add(_sphere_grid(0.5), np.zeros((15, 3)))
+    out = fused.add(_sphere_grid(0.4), np.zeros((15, 3)))
+    assert fused.weight == 4.0
+    assert np.allclose(out, _sphere_grid(0.475), atol=1e-5)  # 3:1

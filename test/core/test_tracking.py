@@ -1,0 +1,75 @@
+"""Hand tracks on synthetic hands: crossing hands, a hand leaving and coming back, time jumps."""
+import numpy as np
+
+from ihoi_core.tracking import HandTracker, TrackerConfig
+from ihoi_core.types import HandResult
+
+_TEMPLATE = np.random.default_rng(0).uniform(-40.0, 40.0, (21, 2))  # a hand box of ~80 px
+
+
+def _hand(side: str, centre_px, score: float = 0.95) -> HandResult:
+    keypoints = _TEMPLATE + np.asarray(centre_px, float)
+    return HandResult(side, score, np.zeros((15, 3)), 1.0, np.eye(4), keypoints,
+                      np.zeros((21, 3)), 0.0, np.zeros((0, 3)), np.zeros((0, 3), np.int32))
+
+
+def test_two_crossing_hands_keep_their_ids():
+    tracker = HandTracker()
+    ids = []
+    for k in range(31):  # the two hands swap places, passing through each other at k = 15
+        x = 100.0 + 10.0 * k
+        hands = [_hand('left', (x, 200.0)), _hand('right', (400.0 - x + 100.0, 210.0))]
+        ids.append(tracker.update(hands, k / 30.0).track_ids)
+    assert ids[0] == [0, 1]
+    assert all(frame == [0, 1] for frame in ids)
+
+
+def test_crossing_hands_of_the_same_side_reported_keep_their_ids_by_motion():
+    tracker = HandTracker()
+    for k in range(31):  # both reported 'right' (a handedness mix-up), crossing vertically apart
+        x = 100.0 + 10.0 * k
+        hands = [_hand('right', (x, 100.0)), _hand('right', (400.0 - x + 100.0, 300.0))]
+        assert tracker.update(hands, k / 30.0).track_ids == [0, 1]
+
+
+def test_a_hand_that_leaves_and_comes_back_soon_keeps_its_id():
+    tracker = HandTracker(TrackerConfig(keep_lost_s=1.0))
+    for k in range(10):
+        assert tracker.update([_hand('right', (100.0 + 5 * k, 200.0))], k / 30.0).track_ids == [0]
+    for k in range(10, 25):  # out of view for half a second
+        assert tracker.update([], k / 30.0).track_ids == []
+    back = tracker.update([_hand('right', (120.0, 230.0))], 25 / 30.0)
+    assert back.track_ids == [0] and back.new == [False]
+
+
+def test_a_hand_away_too_long_or_ambiguous_gets_a_new_id():
+    tracker = HandTracker(TrackerConfig(keep_lost_s=0.5))
+    tracker.update([_hand('right', (100.0, 200.0))], 0.0)
+    for stamp_s in (0.3, 0.6, 0.9):
+        tracker.update([], stamp_s)
+    assert tracker.update([_hand('right', (100.0, 200.0))], 1.0).track_ids == [1]
+    tracker = HandTracker()
+    tracker.update([_hand('right', (100.0, 200.0)), _hand('right', (300.0, 200.0))], 0.0)
+    tracker.update([], 0.1)
+    # Two lost right hands, two returning: which is which is not clear, so both are new.
+    back = tracker.update([_hand('right', (150.0, 200.0)), _hand('right', (250.0, 200.0))], 0.2)
+    assert back.track_ids == [2, 3]
+
+
+def test_a_jump_beyond_the_gate_is_a_new_track():
+    tracker = HandTracker()
+    tracker.update([_hand('right', (100.0, 200.0)), _hand('left', (500.0, 200.0))], 0.0)
+    # The right hand jumps 4 boxes in one frame while the left one stays: the right hand is new.
+    out = tracker.update([_hand('right', (420.0, 200.0)), _hand('left', (500.0, 200.0))], 0.033)
+    assert out.track_ids == [2, 1]
+
+
+def test_a_stamp_going_back_or_a_gap_resets_the_tracks():
+    tracker = HandTracker(TrackerConfig(reset_gap_s=2.0))
+    tracker.update([_hand('right', (100.0, 200.0))], 10.0)
+    looped = tracker.update([_hand('right', (100.0, 200.0))], 0.0)
+    assert looped.reset and looped.track_ids == [1] and looped.ended == [0]
+    gap = tracker.update([_hand('right', (100.0, 200.0))], 5.0)
+    assert gap.reset and gap.track_ids == [2]
+    steady = tracker.update([_hand('right', (100.0, 200.0))], 5.5)
+    assert not steady.reset and steady.track_ids == [2]

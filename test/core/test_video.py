@@ -1,0 +1,138 @@
+"""VideoPipeline on a real Pipeline with a scripted detector and a noisy sphere object model."""
+from types import SimpleNamespace
+
+import numpy as np
+
+from ihoi_core.fusion import FusionConfig
+from ihoi_core.hand_model import forward_kinematics_np
+from ihoi_core.mediapipe_hands import HandDetection
+from ihoi_core.pipeline import Pipeline, PipelineConfig
+from ihoi_core.sdf.config import InferenceConfig
+from ihoi_core.sdf.meshing import grid_axis
+from ihoi_core.sdf.object_model import grid_mesh
+from ihoi_core.smoothing import SmoothingConfig
+from ihoi_core.video import VideoConfig, VideoPipeline
+
+IMAGE = np.zeros((480, 640, 3), np.uint8)
+RES = 17
+
+
+class _Script:
+    """A detector that reports the next frame's hands of a script."""
+
+    def __init__(self, frames):
+        self.frames = iter(frames)
+
+    def detect(self, image_rgb):
+        return next(self.frames)
+
+    def close(self):
+        pass
+
+
+def _detection(handedness, offset_x, rng, noise_px=0.0):
+    _, w_kp = forward_kinematics_np(np.zeros((15, 3)), 1.0)
+    c_kp = w_kp @ np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1]]).T + [offset_x, 0.0, 0.5]
+    uv = c_kp[:, :2] / c_kp[:, 2:] * 640 + [320, 240]
+    if handedness == 'left':
+        uv[:, 0] = 640 - uv[:, 0]
+        c_kp[:, 0] *= -1
+    uv = uv + rng.normal(0.0, noise_px, uv.shape)
+    world = c_kp - c_kp.mean(0) + rng.normal(0.0, noise_px * 0.002, c_kp.shape)
+    return HandDetection(uv, world, handedness, 0.95)
+
+
+def _sphere_grid() -> np.ndarray:
+    axis = grid_axis(RES)
+    points = np.stack(np.meshgrid(axis, axis, axis, indexing='ij'), -1)
+    return (np.linalg.norm(points, axis=-1) - 0.5).astype(np.float32)
+
+
+class _NoisySphere:
+    """Each call predicts a sphere grid plus fresh noise (the per-frame flicker)."""
+
+    config = InferenceConfig()
+
+    def __init__(self, rng):
+        self.rng = rng
+        self.grids = []
+
+    def reconstruct_with_field(self, image_rgb, intrinsics, hand, previous=None):
+        grid = _sphere_grid() + self.rng.normal(0.0, 0.03, (RES,) * 3).astype(np.float32)
+        self.grids.append(grid)
+        mirrored = hand.handedness == 'left'
+        mesh, status = grid_mesh(grid, hand, mirrored, None)
+        return mesh, status, SimpleNamespace(grid=grid, encoded=SimpleNamespace(mirrored=mirrored))
+
+    def reconstruct(self, image_rgb, intrinsics, hand):
+        return self.reconstruct_with_field(image_rgb, intrinsics, hand)[:2]
+
+
+def _video(frames, config=VideoConfig(), model=None):
+    pipe = Pipeline(PipelineConfig(hand='all'), model, _Script(frames))
+    return VideoPipeline(pipe, config)
+
+
+def _jitter(series: np.ndarray) -> float:
+    return float(np.sqrt((np.diff(series, 2, axis=0) ** 2).mean()))
+
+
+def test_two_hands_keep_ids_and_the_smoothed_articulation_jitters_less():
+    rng = np.random.default_rng(4)
+    frames = [[_detection('right', 0.06, rng, 1.5), _detection('left', -0.06, rng, 1.5)]
+              for _ in range(30)]
+    raw = _video(frames, VideoConfig(smoothing=SmoothingConfig(enabled=False)))
+    smooth = _video(frames)
+    raw_art, smooth_art, raw_t, smooth_t = [], [], [], []
+    for k in range(30):
+        a, b = raw(IMAGE, None, k / 30.0), smooth(IMAGE, None, k / 30.0)
+        assert sorted(h.track_id for h in a.hands) == [0, 1]
+        assert {h.handedness: h.track_id for h in b.hands} == \
+            {h.handedness: h.track_id for h in a.hands}
+        raw_art.append(_right(a).articulation)
+        smooth_art.append(_right(b).articulation)
+        raw_t.append(_right(a).c_T_w[:3, 3])
+        smooth_t.append(_right(b).c_T_w[:3, 3])
+        assert 'video' in b.timings_ms
+        for item in b.objects:
+            assert item.hand in b.hands
+    assert _jitter(np.array(smooth_art)) < 0.5 * _jitter(np.array(raw_art))
+    assert _jitter(np.array(smooth_t)) < 0.5 * _jitter(np.array(raw_t))
+
+
+def _right(result):
+    return next(h for h in result.hands if h.handedness == 'right')
+
+
+def test_the_fused_object_is_closer_to_the_sphere_than_each_frame():
+    rng = np.random.default_rng(5)
+    frames = [[_detection('right', 0.0, rng)] for _ in range(8)]
+    model = _NoisySphere(rng)
+    video = _video(frames, VideoConfig(fusion=FusionConfig(truncation=1.0)), model)
+    for k in range(8):
+        result = video(IMAGE, None, k / 30.0)
+        assert result.object_status == 'ok'
+    truth = _sphere_grid()
+    fused = video.states[0].fused
+    assert fused.frames == 8
+    near = np.abs(truth) < 0.2
+
+    def error(grid):
+        return np.abs(grid[near] - truth[near]).mean()
+    assert error(fused.grid) < 0.5 * np.mean([error(g) for g in model.grids])
+
+
+def test_a_time_jump_starts_new_tracks_and_fusion():
+    rng = np.random.default_rng(6)
+    frames = [[_detection('right', 0.0, rng)] for _ in range(4)]
+    video = _video(frames, model=_NoisySphere(rng))
+    ids = [video(IMAGE, None, stamp).hands[0].track_id for stamp in (5.0, 5.033, 0.0, 0.033)]
+    assert ids == [0, 0, 1, 1]
+    assert list(video.states) == [1] and video.states[1].fused.frames == 2
+
+
+def test_tracks_off_gives_the_per_image_results():
+    rng = np.random.default_rng(7)
+    video = _video([[_detection('right', 0.0, rng)]], VideoConfig(tracks=False))
+    result = video(IMAGE, None, 0.0)
+    assert result.hands[0].track_id is None and 'video' not in result.timings_ms
