@@ -40,6 +40,17 @@ ihoi_node:
     refine: false
     # Adam steps of the refinement (1 to 200)
     refine_iterations: 6
+    # Track hands over frames: track ids as Marker ids and on ~/hand_tracks; smoothing and fusion
+    # need it
+    tracks: true
+    # One Euro smoothing of each track's joints, wrist and scale
+    smoothing: true
+    # One Euro cutoff at rest, Hz: lower = smoother, more lag (0.01 to 100)
+    smoothing_min_cutoff_hz: 1.0
+    # One Euro cutoff rise with speed: higher = less lag in motion (0 to 100)
+    smoothing_beta: 0.5
+    # Fuse each track's object SDF over a steady grasp (wrist frame)
+    fuse_object: true
     # Publish ~/debug_image (drawn only while something subscribes) (dynamic)
     publish_debug_image: true
     # Larger images are skipped with a warning (1 to 268435456)

@@ -54,6 +54,24 @@ def add_detector_args(parser: argparse.ArgumentParser) -> None:
                              'are followed from frame to frame (frames in order)')
 
 
+def add_video_args(parser: argparse.ArgumentParser) -> None:
+    """Track ids, smoothing and object fusion over frames in order (video.py; the node's
+    tracks, smoothing, smoothing_min_cutoff_hz, smoothing_beta, fuse_object)."""
+    group = parser.add_argument_group('over frames (docs/video.md)')
+    on_off = argparse.BooleanOptionalAction
+    group.add_argument('--tracks', action=on_off, default=_DEFAULTS.tracks,
+                       help='track ids as Marker ids and on ~/hand_tracks (needed by the next)')
+    group.add_argument('--smoothing', action=on_off, default=_DEFAULTS.smoothing,
+                       help="One Euro smoothing of each track's joints, wrist and scale")
+    group.add_argument('--smoothing-min-cutoff-hz', type=float,
+                       default=_DEFAULTS.smoothing_min_cutoff_hz,
+                       help='One Euro cutoff at rest: lower = smoother, more lag')
+    group.add_argument('--smoothing-beta', type=float, default=_DEFAULTS.smoothing_beta,
+                       help='One Euro cutoff rise with speed: higher = less lag in motion')
+    group.add_argument('--fuse-object', action=on_off, default=_DEFAULTS.fuse_object,
+                       help="fuse each track's object over a steady grasp")
+
+
 def pipeline_settings(args: argparse.Namespace) -> PipelineSettings:
     """The PipelineSettings of parsed flags; the flags a command lacks keep their defaults."""
     return PipelineSettings(**{item.name: getattr(args, item.name)

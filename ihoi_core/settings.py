@@ -25,6 +25,12 @@ class PipelineSettings:
     max_hands: int = 2  # hands MediaPipe looks for per frame
     tracking: bool = False  # MediaPipe's video mode: follow hands from frame to frame
     max_image_pixels: int = DEFAULT_MAX_IMAGE_PIXELS  # larger images are refused (InputError)
+    # Over a stream's frames (video.py): track ids, One Euro smoothing, the fused object.
+    tracks: bool = True  # track ids (Marker ids, ~/hand_tracks); off = each frame on its own
+    smoothing: bool = True  # smooth each track's joints, wrist pose and scale
+    smoothing_min_cutoff_hz: float = 1.0  # One Euro cutoff at rest: lower = smoother, more lag
+    smoothing_beta: float = 0.5  # One Euro cutoff rise with speed: higher = less lag in motion
+    fuse_object: bool = True  # fuse each track's object over a steady grasp
 
     def pipeline_config(self):
         """The PipelineConfig these settings give (ValueError for a bad hand or hand length)."""
@@ -37,6 +43,18 @@ class PipelineSettings:
             detector=DetectorConfig.for_frames(self.max_hands, self.tracking),
             fit=HandFitConfig(hand_length_m=self.hand_length_m or None), refine=self.refine,
             refinement=RefineConfig(iterations=self.refine_iterations))
+
+
+    def video_config(self):
+        """The VideoConfig these settings give (ValueError for bad smoothing values)."""
+        from ihoi_core.fusion import FusionConfig
+        from ihoi_core.smoothing import SmoothingConfig
+        from ihoi_core.video import VideoConfig
+        return VideoConfig(
+            tracks=self.tracks, fusion=FusionConfig(enabled=self.fuse_object),
+            smoothing=SmoothingConfig(enabled=self.smoothing,
+                                      min_cutoff_hz=self.smoothing_min_cutoff_hz,
+                                      beta=self.smoothing_beta))
 
 
 def build_pipeline(settings: PipelineSettings):

@@ -68,7 +68,11 @@ class _TrackState:
 
 
 class VideoPipeline:
-    """Pipeline + per-stream state. Call with each frame and its stamp (seconds)."""
+    """Pipeline + per-stream state. Call with each frame and its stamp (seconds).
+
+    `pipeline`: ihoi_core's Pipeline, or any callable (image_rgb, intrinsics) -> PipelineResult;
+    one without `hand_result` (a stand-in) gets track ids only, without smoothing or fusion.
+    """
 
     def __init__(self, pipeline, config: VideoConfig = VideoConfig()):
         self.pipeline = pipeline
@@ -76,8 +80,9 @@ class VideoPipeline:
         self.tracker = HandTracker(config.tracker)
         self.states: dict[int, _TrackState] = {}
         self.recorder = None
-        model = pipeline.object_model
-        if (config.tracks and config.fusion.enabled and model is not None
+        self.can_smooth = hasattr(pipeline, 'hand_result')
+        model = getattr(pipeline, 'object_model', None)
+        if (self.can_smooth and config.tracks and config.fusion.enabled and model is not None
                 and hasattr(model, 'reconstruct_with_field')):
             self.recorder = GridRecorder(model)
             pipeline.object_model = self.recorder
@@ -123,7 +128,7 @@ class VideoPipeline:
 
     def _smoothed(self, hand: HandResult, track_id: int, state: _TrackState, stamp_s: float,
                   intrinsics: CameraIntrinsics) -> HandResult:
-        if not self.config.smoothing.enabled:
+        if not (self.config.smoothing.enabled and self.can_smooth):
             return replace(hand, track_id=track_id)
         dt_s = max(stamp_s - state.last_stamp_s, _MIN_DT_S)
         articulation, scale, c_T_w = state.smoother(hand.articulation, hand.scale, hand.c_T_w,

@@ -275,13 +275,18 @@ class _FrameExporter:
 class _FrameProcessor:
     """One image message -> the node's messages (and the pieces the exporter needs)."""
 
-    def __init__(self, pipeline, config: BagProcessConfig):
+    def __init__(self, pipeline, config: BagProcessConfig, video_config=None):
         from rclpy.serialization import deserialize_message
+        from ihoi_core.video import VideoPipeline
         from sensor_msgs.msg import CameraInfo, CompressedImage, Image
         self._deserialize = deserialize_message
         self._classes = {IMAGE_TYPE: Image, COMPRESSED_TYPE: CompressedImage,
                          CAMERA_INFO_TYPE: CameraInfo}
         self.pipeline, self.config = pipeline, config
+        # Track ids, smoothing and fusion over the bag's frames (video_config None or tracks off:
+        # each frame on its own); a stamp going back (a looped recording) starts afresh.
+        self.video = VideoPipeline(pipeline, video_config) \
+            if video_config is not None and video_config.tracks else None
         self.camera_intrinsics = None  # of the last usable CameraInfo
         self.camera_info_problems: list[str] = []  # each kind of unusable CameraInfo, once
         self.max_pixels = getattr(getattr(pipeline, 'config', None), 'max_image_pixels',
@@ -320,11 +325,18 @@ class _FrameProcessor:
             config = self.config
             intrinsics = CameraIntrinsics.from_values(width, height, config.fx, config.fy,
                                                       config.cx, config.cy)
-        return image_rgb, self.pipeline(image_rgb, intrinsics)
+        if self.video is None:
+            return image_rgb, self.pipeline(image_rgb, intrinsics)
+        stamp_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        return image_rgb, self.video(image_rgb, intrinsics, stamp_s)
 
 
-def process_bag(config: BagProcessConfig, pipeline, progress_stream=None) -> BagSummary:
+def process_bag(config: BagProcessConfig, pipeline, progress_stream=None,
+                video_config=None) -> BagSummary:
     """Run `pipeline` on every image of `config.input` and write `config.output`.
+
+    `video_config`: ihoi_core.video's VideoConfig (track ids, smoothing, fusion over the frames);
+    None = each frame on its own.
 
     `pipeline`: a callable `(image_rgb, intrinsics | None) -> PipelineResult` (ihoi_core's
     Pipeline). Raises FileNotFoundError / FileExistsError / ValueError / BagError before anything
@@ -359,7 +371,7 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
                          frames_total=topics[image_topic].count)
     summary.notes += [reader.recovery] if reader.recovery else []
     storage = config.storage or storage_of(Path(config.input)) or 'sqlite3'
-    run = _Run(config, pipeline, summary, BagWriter(output, storage))
+    run = _Run(config, pipeline, summary, BagWriter(output, storage), video_config)
     progress = progress_bar(summary.frames_total, 'frame', stream=progress_stream)
     start_s = time.monotonic()
     try:
@@ -392,9 +404,9 @@ class _Run:
     """The output side of one run: the bag writer, the exporter and the summary's counts."""
 
     def __init__(self, config: BagProcessConfig, pipeline, summary: BagSummary,
-                 writer: BagWriter):
+                 writer: BagWriter, video_config=None):
         self.config, self.summary, self.writer = config, summary, writer
-        self.processor = _FrameProcessor(pipeline, config)
+        self.processor = _FrameProcessor(pipeline, config, video_config)
         self.out_topics = [(topic, f'/{config.node_name}/{topic.name}')  # as the node's
                            for topic in OUTPUT_TOPICS
                            if topic.name != 'debug_image' or config.debug_image]
@@ -428,7 +440,7 @@ class _Run:
         overlay = draw_overlay(image_rgb, result) \
             if config.debug_image or self.exporter is not None else None
         messages = result_messages(msg.header, result, overlay if config.debug_image else None,
-                                   self._marker_ids)
+                                   self._marker_ids, tracks=self.processor.video is not None)
         self._marker_ids = messages.marker_ids
         self.copy(message)
         self._write_results(messages, message.timestamp_ns)
@@ -447,7 +459,7 @@ class _Run:
     def _bad_frame(self, message: BagMessage, header, error: InputError) -> None:
         """Stop (BagError), or skip with DELETE markers so each frame still has its Marker."""
         from ihoi_ros.result_messages import (HAND_MARKER_NS, OBJECT_MARKER_NS,
-                                              delete_marker_bytes)
+                                              delete_marker_bytes, used_marker_ids)
         summary = self.summary
         what = (f'frame {summary.frames + 1} (message {message.index + 1}, '
                 f'{message.topic.name} stamp {header.stamp.sec}.{header.stamp.nanosec:09d}): '
@@ -457,7 +469,7 @@ class _Run:
         summary.notes.append(f'skipped {what}')
         self.copy(message)
         for ns, suffix in ((HAND_MARKER_NS, 'hand_mesh'), (OBJECT_MARKER_NS, 'object_mesh')):
-            for marker_id in reversed(range(self._marker_ids)):  # id 0 last, as the node's
+            for marker_id in reversed(used_marker_ids(self._marker_ids)):  # id 0 last
                 self.writer.write(f'/{self.config.node_name}/{suffix}', message.timestamp_ns,
                                   delete_marker_bytes(header, ns, marker_id))
         self._marker_ids = 1

@@ -9,7 +9,8 @@ import argparse
 import signal
 import sys
 
-from ihoi_core.cli import add_detector_args, add_pipeline_args, build_pipeline, make_parser
+from ihoi_core.cli import (add_detector_args, add_pipeline_args, add_video_args, build_pipeline,
+                           make_parser, pipeline_settings)
 from ihoi_ros.bag_io import BagError  # no rclpy or rosbags import at module level
 
 
@@ -42,6 +43,7 @@ def _add_bag_parser(sub) -> None:
                    help='delete an earlier output (and --export folder) first')
     add_detector_args(p)
     add_pipeline_args(p)
+    add_video_args(p)
     p.set_defaults(func=cmd_bag)
 
 
@@ -73,7 +75,8 @@ def cmd_bag(args) -> int:
     pipeline = build_pipeline(args)
     signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)  # close the output bag on SIGTERM
     try:
-        summary = process_bag(config, pipeline)
+        summary = process_bag(config, pipeline,
+                              video_config=pipeline_settings(args).video_config())
     finally:
         pipeline.close()
     for note in summary.notes:

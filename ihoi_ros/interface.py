@@ -73,6 +73,9 @@ OUTPUT_TOPICS = (
           'hand; DELETE when absent', others='other_hand_markers'),
     Topic('object_mesh', _MARKER, 'object_marker', 'Object meshes, id k the object of hand k',
           others='other_object_markers'),
+    Topic('hand_tracks', 'visualization_msgs/msg/MarkerArray', 'hand_tracks',
+          'Track id (Marker id) and side (text) at each wrist (pose): the chosen hand first, '
+          'then largest first; empty without hands (tracks)'),
     Topic('debug_image', 'sensor_msgs/msg/Image', 'debug_image',
           'The image with the fitted hands drawn over it (publish_debug_image)'),
 )
@@ -147,6 +150,19 @@ class NodeSettings:
         _PIPELINE.refine, 'Refine the hand against the predicted object (a second object pass)')
     refine_iterations: int = parameter(_PIPELINE.refine_iterations,
                                        'Adam steps of the refinement', range=(1, 200))
+    tracks: bool = parameter(
+        _PIPELINE.tracks, 'Track hands over frames: track ids as Marker ids and on '
+        '~/hand_tracks; smoothing and fusion need it')
+    smoothing: bool = parameter(_PIPELINE.smoothing,
+                                "One Euro smoothing of each track's joints, wrist and scale")
+    smoothing_min_cutoff_hz: float = parameter(
+        _PIPELINE.smoothing_min_cutoff_hz, 'One Euro cutoff at rest, Hz: lower = smoother, '
+        'more lag', range=(0.01, 100.0))
+    smoothing_beta: float = parameter(
+        _PIPELINE.smoothing_beta, 'One Euro cutoff rise with speed: higher = less lag in motion',
+        range=(0.0, 100.0))
+    fuse_object: bool = parameter(
+        _PIPELINE.fuse_object, "Fuse each track's object SDF over a steady grasp (wrist frame)")
     publish_debug_image: bool = parameter(
         True, 'Publish ~/debug_image (drawn only while something subscribes)', read_only=False)
     max_image_pixels: int = parameter(

@@ -28,6 +28,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from ihoi_core.overlay import draw_overlay
 from ihoi_core.settings import build_pipeline
 from ihoi_core.types import CameraIntrinsics, InputError
+from ihoi_core.video import VideoPipeline
 from ihoi_ros.bag_play import message_class
 from ihoi_ros.compressed_image import compressed_image_to_rgb
 from ihoi_ros.image_conversion import camera_info_to_intrinsics, image_to_rgb
@@ -79,6 +80,9 @@ class IhoiNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._owns_pipeline = pipeline is None
         self.pipeline = start_pipeline(self.settings) if pipeline is None else pipeline
+        video_config = self.settings.pipeline_settings().video_config()
+        # Track ids, smoothing and fusion: the state of this node's one camera stream.
+        self.video = VideoPipeline(self.pipeline, video_config) if video_config.tracks else None
         self.stats = StageStats()
         self._queue = LatestFrameQueue()
         self._warnings = ThrottledWarnings(period_s=5.0)
@@ -179,7 +183,9 @@ class IhoiNode(Node):
             image_rgb = to_rgb(msg, settings.max_image_pixels)
             intrinsics = self._intrinsics(settings, image_rgb.shape[1], image_rgb.shape[0])
             timings_ms['convert'] = (time.perf_counter() - start_s) * 1e3
-            result = self.pipeline(image_rgb, intrinsics)
+            stamp_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            result = self.video(image_rgb, intrinsics, stamp_s) if self.video else \
+                self.pipeline(image_rgb, intrinsics)
         except InputError as error:
             self.stats.count('bad')
             self._warn(f'frame skipped: {error}', error.kind)
@@ -189,7 +195,8 @@ class IhoiNode(Node):
         debug_image_pub = self._publishers_by_topic['debug_image']
         if settings.publish_debug_image and debug_image_pub.get_subscription_count():
             overlay = draw_overlay(image_rgb, result)  # ~20 ms at 720p: only when watched
-        messages = result_messages(msg.header, result, overlay, self._marker_ids)
+        messages = result_messages(msg.header, result, overlay, self._marker_ids,
+                                   tracks=self.video is not None)
         for problem in [*result.problems, *messages.problems]:
             self._warn(problem)
         if not self._closing:

@@ -19,7 +19,7 @@ from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import ColorRGBA, Header
-from visualization_msgs.msg import Marker
+from visualization_msgs.msg import Marker, MarkerArray
 
 from ihoi_core.geometry import quaternion_xyzw_from_matrix
 from ihoi_core.hand_model import ARTICULATION_NAMES
@@ -29,6 +29,7 @@ from ihoi_ros.image_conversion import rgb_to_image_fields
 
 HAND_MARKER_NS = 'hand'
 OBJECT_MARKER_NS = 'object'
+TRACK_MARKER_NS = 'track'
 SIDES = ('left', 'right')  # the per-side topics: ~/left/..., ~/right/...
 HAND_COLOR_RGBA = (0.92, 0.72, 0.58, 1.0)
 OBJECT_COLOR_RGBA = (0.25, 0.6, 0.95, 1.0)
@@ -51,7 +52,9 @@ class ResultMessages:
     # chosen hand's.
     other_hand_markers: list[bytes] = field(default_factory=list)
     other_object_markers: list[bytes] = field(default_factory=list)
-    marker_ids: int = 1  # ids this frame used (pass as `marker_ids` with the next frame)
+    # Ids this frame used (pass as `marker_ids` with the next frame): a count (ids 0, 1, ...)
+    # for untracked hands, the tuple of ids for tracked ones (Marker id = track id).
+    marker_ids: int | tuple[int, ...] = 1
     object_meshes: int = 0  # object meshes published (ADD markers) in this frame
     # By side, whatever the hand policy: the largest fitted left and right hand (for two-handed
     # set-ups, e.g. bimanual demonstrations), on ~/left/... and ~/right/...; None when that side
@@ -62,6 +65,10 @@ class ResultMessages:
     right_joint_state: JointState | None = None
     right_keypoints: PoseArray | None = None
     right_wrist_pose: PoseStamped | None = None
+    # tracks: one TEXT_VIEW_FACING Marker per hand (id = track id, text = side, pose = wrist),
+    # the chosen hand first, then the others largest first, so the first of each side is the
+    # per-side topics' hand. None when the hands are not tracked.
+    hand_tracks: MarkerArray | None = None
 
 
 def copy_header(header) -> Header:
@@ -71,46 +78,82 @@ def copy_header(header) -> Header:
 
 
 def result_messages(header, result: PipelineResult, debug_image_rgb: np.ndarray | None = None,
-                    marker_ids: int = 1) -> ResultMessages:
+                    marker_ids: int | tuple[int, ...] = 1, tracks: bool = False
+                    ) -> ResultMessages:
     """All messages for `result`, stamped with a copy of the input image's `header`.
 
-    `marker_ids`: how many Marker ids the previous frame used (its `ResultMessages.marker_ids`);
-    the ones this frame does not use get a DELETE, so no stale mesh stays in RViz.
+    `marker_ids`: the Marker ids the previous frame used (its `ResultMessages.marker_ids`);
+    the ones this frame does not use get a DELETE, so no stale mesh stays in RViz. A hand with
+    a track id has it as its Marker id; `tracks`: publish ~/hand_tracks.
     """
     problems = []
     hand = _publishable_hand(result.hand, problems)
     object_mesh = _publishable_mesh(result.object_mesh, problems)
-    other_hand_markers, other_object_markers, other_meshes = _other_markers(
+    chosen_id = _marker_id(result.hand, 0)
+    other_hand_markers, other_object_markers, other_meshes, used_ids = _other_markers(
         header, result, marker_ids, problems)
     return ResultMessages(
         joint_state=joint_state(header, hand) if hand is not None else None,
         keypoints=keypoints_pose_array(header, hand) if hand is not None else None,
         wrist_pose=wrist_pose(header, hand) if hand is not None else None,
-        hand_marker=hand_marker_bytes(header, hand),
-        object_marker=object_marker_bytes(header, object_mesh),
+        hand_marker=hand_marker_bytes(header, hand, chosen_id),
+        object_marker=object_marker_bytes(header, object_mesh, chosen_id),
         debug_image=debug_image(header, debug_image_rgb) if debug_image_rgb is not None else None,
         problems=problems, other_hand_markers=other_hand_markers,
-        other_object_markers=other_object_markers, marker_ids=1 + len(result.other_objects),
+        other_object_markers=other_object_markers, marker_ids=used_ids,
         object_meshes=sum(m is not None and len(m.faces) > 0
                           for m in [object_mesh, *other_meshes]),
+        hand_tracks=hand_tracks(header, result) if tracks else None,
         **_by_side(header, result, problems))
 
 
-def _other_markers(header, result: PipelineResult, marker_ids: int, problems: list[str]
-                   ) -> tuple[list[bytes], list[bytes], list[ObjectMesh | None]]:
-    """Hand and object Markers id 1, 2, ... of the other hands, then DELETEs up to marker_ids;
-    and the other hands' publishable meshes."""
+def used_marker_ids(marker_ids: int | tuple[int, ...]) -> list[int]:
+    """The ids a ResultMessages.marker_ids stands for, ascending."""
+    return list(range(marker_ids)) if isinstance(marker_ids, int) else sorted(marker_ids)
+
+
+def _marker_id(hand: HandResult | None, untracked_id: int) -> int:
+    """A hand's Marker id: its track id, else its place (0 the chosen hand, k the k-th other)."""
+    return untracked_id if hand is None or hand.track_id is None else int(hand.track_id)
+
+
+def hand_tracks(header, result: PipelineResult) -> MarkerArray:
+    """~/hand_tracks: each tracked hand's id and side at its wrist (see ResultMessages)."""
+    chosen = [item.hand for item in result.objects[:1]]
+    others = sorted((h for h in result.hands if not any(h is c for c in chosen)),
+                    key=lambda h: -h.box_size_px)
+    markers = []
+    for hand in [*chosen, *others]:
+        if hand.track_id is None or hand_problem(hand):
+            continue
+        pose = wrist_pose(header, hand).pose
+        marker = Marker(header=copy_header(header), ns=TRACK_MARKER_NS, id=int(hand.track_id),
+                        type=Marker.TEXT_VIEW_FACING, action=Marker.ADD, pose=pose,
+                        text=hand.handedness, color=ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0))
+        marker.scale.z = 0.03  # text height, metres
+        markers.append(marker)
+    return MarkerArray(markers=markers)
+
+
+def _other_markers(header, result: PipelineResult, marker_ids: int | tuple[int, ...],
+                   problems: list[str]):
+    """Hand and object Markers of the other hands (id 1, 2, ... or their track ids), then
+    DELETEs of the ids in marker_ids this frame does not use; the other hands' publishable
+    meshes; and the ids this frame uses (a count when untracked, see ResultMessages)."""
     hand_markers, object_markers, meshes = [], [], []
-    for marker_id, item in enumerate(result.other_objects, start=1):
+    ids = [_marker_id(item.hand, k) for k, item in enumerate(result.objects)] or [0]
+    for marker_id, item in zip(ids[1:], result.other_objects):
         other_hand = _publishable_hand(item.hand, problems, f' (id {marker_id})')
         other_mesh = _publishable_mesh(item.mesh, problems, f' (id {marker_id})')
         hand_markers.append(hand_marker_bytes(header, other_hand, marker_id))
         object_markers.append(object_marker_bytes(header, other_mesh, marker_id))
         meshes.append(other_mesh)
-    for marker_id in range(1 + len(result.other_objects), marker_ids):
-        hand_markers.append(delete_marker_bytes(header, HAND_MARKER_NS, marker_id))
-        object_markers.append(delete_marker_bytes(header, OBJECT_MARKER_NS, marker_id))
-    return hand_markers, object_markers, meshes
+    for marker_id in used_marker_ids(marker_ids):
+        if marker_id not in ids:
+            hand_markers.append(delete_marker_bytes(header, HAND_MARKER_NS, marker_id))
+            object_markers.append(delete_marker_bytes(header, OBJECT_MARKER_NS, marker_id))
+    tracked = any(item.hand.track_id is not None for item in result.objects)
+    return hand_markers, object_markers, meshes, tuple(sorted(ids)) if tracked else len(ids)
 
 
 def _by_side(header, result: PipelineResult, problems: list[str]) -> dict:

@@ -211,3 +211,30 @@ def test_each_side_gets_its_largest_hand_whatever_the_policy():
     bad = result_messages(HEADER, _result(right))
     assert bad.problems == ['hand not published: non-finite c_T_w']
     assert bad.right_joint_state is None
+
+
+def test_tracked_hands_have_their_track_ids_as_marker_ids_and_on_hand_tracks():
+    from ihoi_ros.cdr import serialize
+    rng = np.random.default_rng(8)
+    hand, other, small = _hand(rng), _hand(rng), _hand(rng)
+    hand.track_id, other.track_id, small.track_id = 7, 3, 9
+    other.handedness = 'right'
+    small.keypoints_2d = small.keypoints_2d * 0.2  # smaller than both
+    result = _result(hand)
+    result.hands += [small, other]
+    result.objects.append(HandObject(other, None, 'no object model'))
+    messages = result_messages(HEADER, result, marker_ids=(3, 5, 7), tracks=True)
+    assert messages.marker_ids == (3, 7)
+    assert _marker(messages.hand_marker).id == 7
+    ids = [(_marker(m).id, _marker(m).action) for m in messages.other_hand_markers]
+    assert ids == [(3, Marker.ADD), (5, Marker.DELETE)]  # 5 was used before and is gone
+    tracks = messages.hand_tracks.markers
+    assert [(m.id, m.text) for m in tracks] == [(7, 'left'), (3, 'right'), (9, 'left')]
+    assert tracks[0].pose.position.z == pytest.approx(hand.c_T_w[2, 3])
+    assert all(m.header.stamp.sec == 17 and m.header.frame_id == 'camera_optical'
+               for m in tracks)
+    assert len(serialize(messages.hand_tracks)) > 0
+    untracked = result_messages(HEADER, _result(_hand(rng)))
+    assert untracked.hand_tracks is None and untracked.marker_ids == 1
+    empty = result_messages(HEADER, _result(), tracks=True)
+    assert empty.hand_tracks.markers == []
