@@ -95,8 +95,9 @@ class VideoPipeline:
             return result
         start = time.perf_counter()
         self.update(result, stamp_s, grids)
-        result.timings_ms['video'] = (time.perf_counter() - start) * 1000.0
-        result.timings_ms['total'] += result.timings_ms['video']
+        timings = result.timings_ms
+        timings['video'] = (time.perf_counter() - start) * 1000.0
+        timings['total'] = timings.get('total', 0.0) + timings['video']
         return result
 
     def reset(self) -> None:

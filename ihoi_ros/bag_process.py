@@ -335,11 +335,9 @@ def process_bag(config: BagProcessConfig, pipeline, progress_stream=None,
                 video_config=None) -> BagSummary:
     """Run `pipeline` on every image of `config.input` and write `config.output`.
 
-    `video_config`: ihoi_core.video's VideoConfig (track ids, smoothing, fusion over the frames);
-    None = each frame on its own.
-
     `pipeline`: a callable `(image_rgb, intrinsics | None) -> PipelineResult` (ihoi_core's
-    Pipeline). Raises FileNotFoundError / FileExistsError / ValueError / BagError before anything
+    Pipeline). `video_config`: ihoi_core.video's VideoConfig (track ids, smoothing, fusion over
+    the frames); None = each frame on its own. Raises FileNotFoundError / FileExistsError / ValueError / BagError before anything
     is written (missing input, existing output, unknown topic, unreadable bag). Errors while
     running (damaged message, bad frame) end the run: the returned summary has status 'partial'
     and the error, and the outputs hold everything before it. Ctrl-C gives 'interrupted'.
@@ -347,13 +345,13 @@ def process_bag(config: BagProcessConfig, pipeline, progress_stream=None,
     source = Path(config.input)
     reader = BagReader(source)
     try:
-        return _process(config, pipeline, reader, progress_stream)
+        return _process(config, pipeline, reader, progress_stream, video_config)
     finally:
         reader.close()
 
 
 def _process(config: BagProcessConfig, pipeline, reader: BagReader,
-             progress_stream) -> BagSummary:
+             progress_stream, video_config=None) -> BagSummary:
     topics = reader.topics
     image_topic, info_topic = choose_topics(topics, config.image_topic, config.camera_info_topic)
     output = Path(config.output)
@@ -440,7 +438,7 @@ class _Run:
         overlay = draw_overlay(image_rgb, result) \
             if config.debug_image or self.exporter is not None else None
         messages = result_messages(msg.header, result, overlay if config.debug_image else None,
-                                   self._marker_ids, tracks=self.processor.video is not None)
+                                   self._marker_ids)
         self._marker_ids = messages.marker_ids
         self.copy(message)
         self._write_results(messages, message.timestamp_ns)

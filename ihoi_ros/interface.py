@@ -74,8 +74,8 @@ OUTPUT_TOPICS = (
     Topic('object_mesh', _MARKER, 'object_marker', 'Object meshes, id k the object of hand k',
           others='other_object_markers'),
     Topic('hand_tracks', 'visualization_msgs/msg/MarkerArray', 'hand_tracks',
-          'Track id (Marker id) and side (text) at each wrist (pose): the chosen hand first, '
-          'then largest first; empty without hands (tracks)'),
+          'Each hand: Marker id (its track id with tracks) and side (text) at its wrist (pose); '
+          'the chosen hand first, then largest first'),
     Topic('debug_image', 'sensor_msgs/msg/Image', 'debug_image',
           'The image with the fitted hands drawn over it (publish_debug_image)'),
 )

@@ -195,8 +195,7 @@ class IhoiNode(Node):
         debug_image_pub = self._publishers_by_topic['debug_image']
         if settings.publish_debug_image and debug_image_pub.get_subscription_count():
             overlay = draw_overlay(image_rgb, result)  # ~20 ms at 720p: only when watched
-        messages = result_messages(msg.header, result, overlay, self._marker_ids,
-                                   tracks=self.video is not None)
+        messages = result_messages(msg.header, result, overlay, self._marker_ids)
         for problem in [*result.problems, *messages.problems]:
             self._warn(problem)
         if not self._closing:

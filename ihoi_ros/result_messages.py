@@ -65,9 +65,9 @@ class ResultMessages:
     right_joint_state: JointState | None = None
     right_keypoints: PoseArray | None = None
     right_wrist_pose: PoseStamped | None = None
-    # tracks: one TEXT_VIEW_FACING Marker per hand (id = track id, text = side, pose = wrist),
-    # the chosen hand first, then the others largest first, so the first of each side is the
-    # per-side topics' hand. None when the hands are not tracked.
+    # One TEXT_VIEW_FACING Marker per hand (id = its Marker id: the track id, else its place in
+    # this list; text = side; pose = wrist), the chosen hand first, then the others largest
+    # first, so the first of each side is the per-side topics' hand.
     hand_tracks: MarkerArray | None = None
 
 
@@ -78,13 +78,12 @@ def copy_header(header) -> Header:
 
 
 def result_messages(header, result: PipelineResult, debug_image_rgb: np.ndarray | None = None,
-                    marker_ids: int | tuple[int, ...] = 1, tracks: bool = False
-                    ) -> ResultMessages:
+                    marker_ids: int | tuple[int, ...] = 1) -> ResultMessages:
     """All messages for `result`, stamped with a copy of the input image's `header`.
 
     `marker_ids`: the Marker ids the previous frame used (its `ResultMessages.marker_ids`);
     the ones this frame does not use get a DELETE, so no stale mesh stays in RViz. A hand with
-    a track id has it as its Marker id; `tracks`: publish ~/hand_tracks.
+    a track id has it as its Marker id.
     """
     problems = []
     hand = _publishable_hand(result.hand, problems)
@@ -103,7 +102,7 @@ def result_messages(header, result: PipelineResult, debug_image_rgb: np.ndarray 
         other_object_markers=other_object_markers, marker_ids=used_ids,
         object_meshes=sum(m is not None and len(m.faces) > 0
                           for m in [object_mesh, *other_meshes]),
-        hand_tracks=hand_tracks(header, result) if tracks else None,
+        hand_tracks=hand_tracks(header, result),
         **_by_side(header, result, problems))
 
 
@@ -118,16 +117,17 @@ def _marker_id(hand: HandResult | None, untracked_id: int) -> int:
 
 
 def hand_tracks(header, result: PipelineResult) -> MarkerArray:
-    """~/hand_tracks: each tracked hand's id and side at its wrist (see ResultMessages)."""
+    """~/hand_tracks: each hand's id and side at its wrist (see ResultMessages)."""
     chosen = [item.hand for item in result.objects[:1]]
     others = sorted((h for h in result.hands if not any(h is c for c in chosen)),
                     key=lambda h: -h.box_size_px)
     markers = []
-    for hand in [*chosen, *others]:
-        if hand.track_id is None or hand_problem(hand):
+    for place, hand in enumerate([*chosen, *others]):
+        if hand_problem(hand):
             continue
         pose = wrist_pose(header, hand).pose
-        marker = Marker(header=copy_header(header), ns=TRACK_MARKER_NS, id=int(hand.track_id),
+        marker = Marker(header=copy_header(header), ns=TRACK_MARKER_NS,
+                        id=_marker_id(hand, place),
                         type=Marker.TEXT_VIEW_FACING, action=Marker.ADD, pose=pose,
                         text=hand.handedness, color=ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0))
         marker.scale.z = 0.03  # text height, metres

@@ -273,10 +273,19 @@ def test_cli_bag_with_tracking_finds_the_hand_frames(tmp_path, hand_rgb, capsys)
     frames = frames_with_hands(hand_rgb) + frames_with_hands(hand_rgb)
     write_input_bag(tmp_path / 'in', 'mcap', 'raw', [f for f, _ in frames])
     assert main(['bag', str(tmp_path / 'in'), '-o', str(tmp_path / 'out'), '--checkpoint',
-                 'none', '--no-debug-image', '--max-hands', '1', '--tracking']) == 0
+                 'none', '--no-debug-image', '--max-hands', '1', '--tracking',
+                 '--no-tracks']) == 0
     out = read_bag(tmp_path / 'out')
     markers = [deserialize_message(d, Marker) for _, d in out[f'{NODE}/hand_mesh']]
     assert [m.action == Marker.ADD for m in markers] == [has_hand for _, has_hand in frames]
+    # With track ids (the default), a frame also deletes the ids of hands that left.
+    assert main(['bag', str(tmp_path / 'in'), '-o', str(tmp_path / 'tracked'), '--checkpoint',
+                 'none', '--no-debug-image', '--max-hands', '1', '--tracking']) == 0
+    added = {}
+    for stamp, data in read_bag(tmp_path / 'tracked')[f'{NODE}/hand_mesh']:
+        added[stamp] = added.get(stamp, False) or \
+            deserialize_message(data, Marker).action == Marker.ADD
+    assert list(added.values()) == [has_hand for _, has_hand in frames]
 
 
 def test_mcap_without_its_summary_yields_every_zstd_chunk_then_an_error(tmp_path):

@@ -204,6 +204,32 @@ def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context, cap
         probe.node.destroy_node()
 
 
+def test_track_ids_on_hand_tracks_and_a_stamp_going_back_starts_new_tracks(context):
+    from visualization_msgs.msg import MarkerArray
+    node = make_node(context, FakePipeline())
+    probe = Probe(context)
+    tracks = []
+    probe.subscriptions.append(probe.node.create_subscription(
+        MarkerArray, '/ihoi_node/hand_tracks', tracks.append, QoSProfile(depth=10)))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        assert spin_until(executor, probe.matched), 'probe and node never matched'
+        for count, sec in enumerate((10, 11, 3), start=1):  # 3: the recording looped
+            probe.image_pub.publish(image_message(np.full((48, 64, 3), 9, np.uint8), sec))
+            assert spin_until(executor, lambda: len(tracks) == count)
+        assert [[(m.id, m.text) for m in t.markers] for t in tracks] == \
+            [[(0, 'right')], [(0, 'right')], [(1, 'right')]]
+        assert spin_until(executor, lambda: len(probe.received['hand_mesh']) == 4)
+        assert [m.id for m in probe.received['hand_mesh']] == [0, 0, 0, 1]  # DELETE 0, ADD 1
+        assert probe.received['hand_mesh'][2].action == Marker.DELETE
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.node.destroy_node()
+
+
 def test_node_answers_with_input_header_and_survives_every_bad_frame(context, capfd):
     pipeline = FakePipeline()
     node = make_node(context, pipeline)

@@ -223,7 +223,7 @@ def test_tracked_hands_have_their_track_ids_as_marker_ids_and_on_hand_tracks():
     result = _result(hand)
     result.hands += [small, other]
     result.objects.append(HandObject(other, None, 'no object model'))
-    messages = result_messages(HEADER, result, marker_ids=(3, 5, 7), tracks=True)
+    messages = result_messages(HEADER, result, marker_ids=(3, 5, 7))
     assert messages.marker_ids == (3, 7)
     assert _marker(messages.hand_marker).id == 7
     ids = [(_marker(m).id, _marker(m).action) for m in messages.other_hand_markers]
@@ -235,6 +235,6 @@ def test_tracked_hands_have_their_track_ids_as_marker_ids_and_on_hand_tracks():
                for m in tracks)
     assert len(serialize(messages.hand_tracks)) > 0
     untracked = result_messages(HEADER, _result(_hand(rng)))
-    assert untracked.hand_tracks is None and untracked.marker_ids == 1
-    empty = result_messages(HEADER, _result(), tracks=True)
+    assert [m.id for m in untracked.hand_tracks.markers] == [0] and untracked.marker_ids == 1
+    empty = result_messages(HEADER, _result())
     assert empty.hand_tracks.markers == []
