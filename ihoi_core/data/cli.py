@@ -63,6 +63,18 @@ def register(subparsers) -> None:
     demo.add_argument('--seed', type=int, default=0)
     demo.set_defaults(func=_demo)
 
+    seq = sub.add_parser('sequence', help='render short video sequences with frame-level truth '
+                                          '(docs/video.md)')
+    seq.add_argument('--out', required=True, help='folder for <kind>_<seed>.npz files')
+    seq.add_argument('--kinds', default='grasp,crossing,return',
+                     help='comma-separated: grasp, crossing, return')
+    seq.add_argument('--seeds', default='0', help='comma-separated seeds (one sequence each)')
+    seq.add_argument('--frames', type=int, default=60, help='frames per sequence (30 fps)')
+    seq.add_argument('--size', type=int, default=256, help='square image side, pixels')
+    seq.add_argument('--family', default='cylinder', choices=sorted(FAMILIES),
+                     help='object family of the grasp sequences')
+    seq.set_defaults(func=_sequence)
+
 
 def _generate(args) -> int:
     from ihoi_core.data.generate import GenerateConfig, generate
@@ -103,6 +115,31 @@ def _bench(args) -> int:
     from ihoi_core.data.bench import detection_rate
     result = detection_rate(args.n, args.seed, out_dir=args.save_dir)
     print(json.dumps(result, indent=1))
+    return 0
+
+
+def _sequence(args) -> int:
+    import time
+
+    from ihoi_core.data.sequence import (SequenceConfig, fit_mediapipe, render_sequence,
+                                         save_sequence)
+    from ihoi_core.pipeline import Pipeline, PipelineConfig
+    pipeline = Pipeline(PipelineConfig())  # hands only: MediaPipe's fits
+    for kind in args.kinds.split(','):
+        for seed in (int(s) for s in args.seeds.split(',')):
+            config = SequenceConfig(kind=kind, frames=args.frames, size=args.size,
+                                    family=args.family)
+            start = time.perf_counter()
+            sequence = render_sequence(config, seed)
+            render_s = time.perf_counter() - start
+            fit_mediapipe(sequence, pipeline)
+            path = Path(args.out) / f'{kind}_{seed}.npz'
+            save_sequence(path, sequence)
+            found = sequence.fits['count']
+            print(f'{path}: {len(sequence.images)} frames, render '
+                  f'{1000 * render_s / len(sequence.images):.0f} ms/frame, MediaPipe found '
+                  f'{found.sum()} hands ({(found > 0).mean():.0%} of frames with one or more)')
+    pipeline.close()
     return 0
 
 
