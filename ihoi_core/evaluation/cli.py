@@ -59,6 +59,16 @@ def register(subparsers) -> None:
     c.add_argument('--seed', type=int, default=0)
     c.set_defaults(func=_eval_ceiling)
 
+    v = subparsers.add_parser('eval-video', help='tracks, smoothing and object fusion on '
+                              'rendered sequences (ihoi data sequence; docs/video.md)')
+    v.add_argument('sequences', nargs='+', type=Path, help='.npz files of ihoi data sequence')
+    v.add_argument('-o', '--out', type=Path, help='write the report JSON here')
+    v.add_argument('--checkpoint', default='', help="object weights ('' = shipped)")
+    v.add_argument('--min-cutoff-hz', type=float, default=None, help='One Euro min cutoff')
+    v.add_argument('--beta', type=float, default=None, help='One Euro beta')
+    v.add_argument('--no-fusion', action='store_true', help='per-frame objects only')
+    v.set_defaults(func=_eval_video)
+
 
 def _add_report_arguments(parser) -> None:
     """DATA, --split and -o of the one-split reports (eval-refine, eval-refine-truth,
@@ -175,6 +185,26 @@ def _eval_refine_truth(args) -> int:
                               config=_refine_config(args), seed=args.seed,
                               workers=args.workers)
     print((args.out / 'refine_truth.md').read_text())
+    return 0
+
+
+def _eval_video(args) -> int:
+    from dataclasses import replace
+
+    from ihoi_core.evaluation.video import evaluate_sequences, format_report, write_report
+    from ihoi_core.settings import PipelineSettings
+    settings = PipelineSettings(fuse_object=not args.no_fusion)
+    if args.min_cutoff_hz is not None:
+        settings = replace(settings, smoothing_min_cutoff_hz=args.min_cutoff_hz)
+    if args.beta is not None:
+        settings = replace(settings, smoothing_beta=args.beta)
+    report = evaluate_sequences(args.sequences, settings.video_config(), args.checkpoint)
+    report['settings'] = {'smoothing_min_cutoff_hz': settings.smoothing_min_cutoff_hz,
+                          'smoothing_beta': settings.smoothing_beta,
+                          'fuse_object': settings.fuse_object}
+    print(format_report(report))
+    if args.out:
+        write_report(report, args.out)
     return 0
 
 

@@ -1,0 +1,288 @@
+"""`ihoi eval-video`: the video layer (tracks, smoothing, fusion) on rendered sequences.
+
+Each sequence (ihoi_core/data/sequence.py) runs through the real pipeline (MediaPipe, the fit,
+the shipped object model); each frame's raw result is kept before VideoPipeline.update turns it
+into the tracked one, so raw and filtered come from the same fits. Per true hand (matched to a
+fitted hand by its 2D keypoints) it reports:
+- jitter: RMS of the second difference over frames, of the joint angles (rad/frame^2) and of the
+  wrist position (mm/frame^2), raw, filtered and of the truth itself (its motion);
+- lag: the shift (frames, sub-frame by a parabola through the peak) that maximizes the
+  cross-correlation of the estimate's frame-to-frame change with the truth's, over the joint
+  angles and the wrist position; positive = the estimate is late;
+- id switches: changes of the matched track id along a true hand (a new id after leaving the
+  image counts);
+- object ('grasp' sequences, steady part): F@5 in the wrist frame per frame (raw) and fused,
+  and the mesh's frame-to-frame change (Chamfer between consecutive meshes, mm);
+- the extra time per frame of VideoPipeline.update.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ihoi_core.evaluation.metrics import nearest_distances, point_metrics, sample_surface
+from ihoi_core.geometry import invert_transform, transform_points
+
+MATCH_FRACTION = 0.25  # a fit matches a true hand within this share of its keypoint box
+MAX_LAG = 6  # frames searched either way
+SURFACE_POINTS = 3000
+
+
+@dataclass
+class _Frame:
+    """What one frame gave for one true hand (None where unmatched)."""
+
+    raw_articulation: np.ndarray
+    raw_c_T_w: np.ndarray
+    articulation: np.ndarray
+    c_T_w: np.ndarray
+    track_id: int
+    raw_mesh: tuple | None  # (w_points (S, 3)) of the per-frame object, wrist frame
+    mesh: tuple | None  # the fused object, wrist frame
+
+
+def second_difference_rms(series: np.ndarray, runs: list[slice]) -> float:
+    """RMS of the second difference along axis 0 over runs of consecutive frames."""
+    values = [np.diff(series[run], 2, axis=0).ravel() for run in runs if
+              run.stop - run.start >= 3]
+    values = np.concatenate(values) if values else np.zeros(0)
+    return float(np.sqrt((values ** 2).mean())) if len(values) else float('nan')
+
+
+def lag_frames(estimate: np.ndarray, truth: np.ndarray, runs: list[slice]) -> float:
+    """Shift (frames) of the cross-correlation peak of the frame-to-frame changes: estimate
+    (N, C) against truth (N, C), summed over the channels and runs; > 0 = estimate late."""
+    lags = np.arange(-MAX_LAG, MAX_LAG + 1)
+    score = np.zeros(len(lags))
+    for run in runs:
+        e, t = np.diff(estimate[run], axis=0), np.diff(truth[run], axis=0)
+        if len(e) <= 2 * MAX_LAG:
+            continue
+        e, t = e - e.mean(0), t - t.mean(0)
+        for i, lag in enumerate(lags):  # estimate[k + lag] against truth[k]
+            if lag >= 0:
+                score[i] += (e[lag:] * t[:len(t) - lag]).sum()
+            else:
+                score[i] += (e[:lag] * t[-lag:]).sum()
+    if not score.any():
+        return float('nan')
+    i = int(np.argmax(score))
+    if 0 < i < len(lags) - 1:  # parabola through the peak and its neighbours
+        a, b, c = score[i - 1], score[i], score[i + 1]
+        denominator = a - 2 * b + c
+        offset = 0.5 * (a - c) / denominator if denominator != 0 else 0.0
+        return float(lags[i] + offset)
+    return float(lags[i])
+
+
+def _runs(mask: np.ndarray) -> list[slice]:
+    """Slices of the consecutive True stretches of a (N,) mask."""
+    runs, start = [], None
+    for k, on in enumerate([*mask, False]):
+        if on and start is None:
+            start = k
+        elif not on and start is not None:
+            runs.append(slice(start, k))
+            start = None
+    return runs
+
+
+def _w_points(mesh, c_T_w: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+    if mesh is None or len(mesh.faces) == 0:
+        return None
+    c_points = sample_surface(mesh.c_vertices, mesh.faces, SURFACE_POINTS, rng)
+    return transform_points(invert_transform(np.asarray(c_T_w, np.float64)), c_points)
+
+
+def run_sequence(sequence, video, rng: np.random.Generator) -> tuple[list, list[float]]:
+    """Per true hand a list (per frame) of _Frame or None, and the update times (ms)."""
+    n = len(sequence.images)
+    frames = [[None] * n for _ in sequence.hands]
+    update_ms = []
+    for k, image in enumerate(sequence.images):
+        result = video.pipeline(image, sequence.intrinsics)
+        grids = video.recorder.take() if video.recorder is not None else {}
+        raw_hands = list(result.hands)
+        raw_meshes = {id(item.hand): item.mesh for item in result.objects}
+        start = time.perf_counter()
+        video.update(result, k / sequence.fps, grids)
+        update_ms.append((time.perf_counter() - start) * 1000.0)
+        meshes = {id(item.hand): item.mesh for item in result.objects}
+        for j, truth in enumerate(sequence.hands):
+            box = float((truth.keypoints_2d[k].max(0) - truth.keypoints_2d[k].min(0)).max())
+            errors = [np.linalg.norm(h.keypoints_2d - truth.keypoints_2d[k], axis=1).mean()
+                      for h in raw_hands]
+            if not errors or min(errors) > MATCH_FRACTION * box:
+                continue
+            i = int(np.argmin(errors))
+            raw, hand = raw_hands[i], result.hands[i]
+            frames[j][k] = _Frame(
+                raw.articulation, raw.c_T_w, hand.articulation, hand.c_T_w, hand.track_id,
+                _w_points(raw_meshes.get(id(raw)), raw.c_T_w, rng),
+                _w_points(meshes.get(id(hand)), hand.c_T_w, rng))
+    return frames, update_ms
+
+
+def hand_figures(truth, frames: list) -> dict:
+    """Jitter, lag and id switches of one true hand."""
+    matched = np.array([f is not None for f in frames])
+    runs = _runs(matched)
+    idx = np.flatnonzero(matched)
+    out = {'handedness': truth.handedness, 'frames': len(frames),
+           'matched_frames': int(matched.sum())}
+    if len(idx) < 3:
+        return out
+
+    def series(get):
+        values = np.zeros((len(frames),) + np.shape(get(frames[idx[0]])))
+        for k in idx:
+            values[k] = get(frames[k])
+        return values.reshape(len(frames), -1)
+    raw_art, art = series(lambda f: f.raw_articulation), series(lambda f: f.articulation)
+    raw_t = series(lambda f: f.raw_c_T_w[:3, 3]) * 1000.0
+    t = series(lambda f: f.c_T_w[:3, 3]) * 1000.0
+    true_art = truth.articulation.reshape(len(frames), -1)
+    true_t = truth.c_T_w[:, :3, 3] * 1000.0
+    out['joint_jitter_raw'] = second_difference_rms(raw_art, runs)
+    out['joint_jitter_filtered'] = second_difference_rms(art, runs)
+    out['joint_jitter_truth'] = second_difference_rms(true_art, runs)
+    out['wrist_jitter_raw_mm'] = second_difference_rms(raw_t, runs)
+    out['wrist_jitter_filtered_mm'] = second_difference_rms(t, runs)
+    out['wrist_jitter_truth_mm'] = second_difference_rms(true_t, runs)
+    out['joint_lag_raw'] = lag_frames(raw_art, true_art, runs)
+    out['joint_lag_filtered'] = lag_frames(art, true_art, runs)
+    out['wrist_lag_raw'] = lag_frames(raw_t, true_t, runs)
+    out['wrist_lag_filtered'] = lag_frames(t, true_t, runs)
+    ids = [frames[k].track_id for k in idx]
+    out['track_ids'] = sorted(set(ids))
+    out['id_switches'] = int(sum(a != b for a, b in zip(ids, ids[1:])))
+    return out
+
+
+def object_figures(sequence, frames: list) -> dict:
+    """Per-frame against fused object over the steady grasp (first hand, wrist frame)."""
+    steady = [k for k in np.flatnonzero(sequence.grasped) if frames[k] is not None]
+    if not len(sequence.o_surface) or not steady:
+        return {}
+    raw_f, fused_f, raw_change, fused_change = [], [], [], []
+    previous = None
+    for k in steady:
+        w_truth = transform_points(sequence.w_T_o[k], sequence.o_surface)
+        frame = frames[k]
+        if frame.raw_mesh is not None:
+            raw_f.append(point_metrics(frame.raw_mesh, w_truth)['f5'])
+        if frame.mesh is not None:
+            fused_f.append(point_metrics(frame.mesh, w_truth)['f5'])
+        if previous is not None:
+            for now, before, changes in ((frame.raw_mesh, previous.raw_mesh, raw_change),
+                                         (frame.mesh, previous.mesh, fused_change)):
+                if now is not None and before is not None:
+                    d_ab, d_ba = nearest_distances(now, before), nearest_distances(before, now)
+                    changes.append(500.0 * (d_ab.mean() + d_ba.mean()))
+        previous = frame
+    mean = (lambda v: float(np.mean(v)) if v else float('nan'))
+    return {'steady_frames': len(steady), 'f5_per_frame': mean(raw_f), 'f5_fused': mean(fused_f),
+            'f5_fused_last': fused_f[-1] if fused_f else float('nan'),
+            'mesh_change_per_frame_mm': mean(raw_change), 'mesh_change_fused_mm':
+            mean(fused_change)}
+
+
+def evaluate_sequences(paths: list[Path], video_config, checkpoint: str = '',
+                       seed: int = 0) -> dict:
+    """The figures of every sequence file, and their summary over the sequences."""
+    from ihoi_core.data.sequence import load_sequence
+    from ihoi_core.object_loading import load_object_model
+    from ihoi_core.pipeline import Pipeline, PipelineConfig
+    from ihoi_core.video import VideoPipeline
+    object_model = load_object_model(checkpoint)
+    pipeline = Pipeline(PipelineConfig(hand='all'), object_model)
+    rng = np.random.default_rng(seed)
+    report = {'sequences': []}
+    try:
+        for path in paths:
+            sequence = load_sequence(path)
+            video = VideoPipeline(pipeline, video_config)
+            frames, update_ms = run_sequence(sequence, video, rng)
+            if video.recorder is not None:
+                pipeline.object_model = video.recorder.model  # the next sequence wraps anew
+            report['sequences'].append({
+                'path': str(path), 'kind': sequence.kind,
+                'hands': [hand_figures(t, f) for t, f in zip(sequence.hands, frames)],
+                'object': object_figures(sequence, frames[0]),
+                'update_ms_median': float(np.median(update_ms)),
+                'update_ms_p90': float(np.percentile(update_ms, 90))})
+    finally:
+        pipeline.close()
+    report['summary'] = summary(report['sequences'])
+    return report
+
+
+def summary(sequences: list[dict]) -> dict:
+    """Means over hands (jitter ratios, lags), totals (id switches), object ratios."""
+    hands = [h for s in sequences for h in s['hands'] if 'joint_jitter_raw' in h]
+    mean = (lambda key: float(np.nanmean([h[key] for h in hands])) if hands else float('nan'))
+    out = {'hands': len(hands),
+           'joint_jitter_ratio': float(np.nanmean([h['joint_jitter_filtered']
+                                                   / h['joint_jitter_raw'] for h in hands])),
+           'wrist_jitter_ratio': float(np.nanmean([h['wrist_jitter_filtered_mm']
+                                                   / h['wrist_jitter_raw_mm'] for h in hands])),
+           'joint_lag_filtered': mean('joint_lag_filtered'),
+           'wrist_lag_filtered': mean('wrist_lag_filtered'),
+           'joint_lag_raw': mean('joint_lag_raw'), 'wrist_lag_raw': mean('wrist_lag_raw'),
+           'id_switches': int(sum(h.get('id_switches', 0) for h in hands)),
+           'id_switches_two_hands': int(sum(h.get('id_switches', 0) for s in sequences
+                                            if len(s['hands']) > 1 for h in s['hands'])),
+           'update_ms_median': float(np.median([s['update_ms_median'] for s in sequences]))}
+    objects = [s['object'] for s in sequences if s['object']]
+    if objects:
+        out['f5_ratio'] = float(np.nanmean([o['f5_fused'] / o['f5_per_frame'] for o in objects
+                                            if o['f5_per_frame'] > 0]))
+        out['mesh_change_ratio'] = float(np.nanmean(
+            [o['mesh_change_fused_mm'] / o['mesh_change_per_frame_mm'] for o in objects]))
+    return out
+
+
+def format_report(report: dict) -> str:
+    """A few lines per sequence and the summary against the goals."""
+    lines = []
+    for s in report['sequences']:
+        lines.append(f"{s['path']} ({s['kind']}): update {s['update_ms_median']:.1f} ms median")
+        for h in s['hands']:
+            if 'joint_jitter_raw' not in h:
+                lines.append(f"  {h['handedness']}: matched in {h['matched_frames']} frames")
+                continue
+            lines.append(
+                f"  {h['handedness']}: {h['matched_frames']}/{h['frames']} frames; joint jitter "
+                f"{h['joint_jitter_raw']:.4f} -> {h['joint_jitter_filtered']:.4f} rad/frame^2 "
+                f"(truth {h['joint_jitter_truth']:.4f}); wrist {h['wrist_jitter_raw_mm']:.2f} -> "
+                f"{h['wrist_jitter_filtered_mm']:.2f} mm (truth {h['wrist_jitter_truth_mm']:.2f});"
+                f" lag joints {h['joint_lag_raw']:+.2f} -> {h['joint_lag_filtered']:+.2f}, wrist "
+                f"{h['wrist_lag_raw']:+.2f} -> {h['wrist_lag_filtered']:+.2f} frames; ids "
+                f"{h['track_ids']}, {h['id_switches']} switches")
+        o = s['object']
+        if o:
+            lines.append(f"  object over {o['steady_frames']} steady frames: F@5 per frame "
+                         f"{o['f5_per_frame']:.3f}, fused {o['f5_fused']:.3f} (last "
+                         f"{o['f5_fused_last']:.3f}); mesh change {o['mesh_change_per_frame_mm']:.2f}"
+                         f" -> {o['mesh_change_fused_mm']:.2f} mm")
+    m = report['summary']
+    lines.append(f"summary over {m['hands']} hands: jitter ratio joints "
+                 f"{m['joint_jitter_ratio']:.2f}, wrist {m['wrist_jitter_ratio']:.2f} (goal <= "
+                 f"0.5); lag joints {m['joint_lag_filtered']:+.2f}, wrist "
+                 f"{m['wrist_lag_filtered']:+.2f} frames (raw {m['joint_lag_raw']:+.2f}, "
+                 f"{m['wrist_lag_raw']:+.2f}; goal <= 1); id switches {m['id_switches']} (two-"
+                 f"hand sequences {m['id_switches_two_hands']}; goal 0); update "
+                 f"{m['update_ms_median']:.1f} ms/frame median (goal <= 10)")
+    if 'f5_ratio' in m:
+        lines.append(f"object: fused/per-frame F@5 {m['f5_ratio']:.2f} (goal >= 1.2), mesh "
+                     f"change ratio {m['mesh_change_ratio']:.2f} (goal <= 0.3)")
+    return '\n'.join(lines)
+
+
+def write_report(report: dict, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=1))
