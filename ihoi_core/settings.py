@@ -28,8 +28,8 @@ class PipelineSettings:
     # Over a stream's frames (video.py): track ids, One Euro smoothing, the fused object.
     tracks: bool = True  # track ids (Marker ids, ~/hand_tracks); off = each frame on its own
     smoothing: bool = True  # smooth each track's joints, wrist pose and scale
-    smoothing_min_cutoff_hz: float = 1.0  # One Euro cutoff at rest: lower = smoother, more lag
-    smoothing_beta: float = 0.5  # One Euro cutoff rise with speed: higher = less lag in motion
+    smoothing_min_cutoff_hz: float = 4.0  # One Euro cutoff at rest: lower = smoother, more lag
+    smoothing_beta: float = 0.2  # One Euro cutoff rise with speed: higher = less lag in motion
     fuse_object: bool = True  # fuse each track's object over a steady grasp
 
     def pipeline_config(self):

@@ -24,8 +24,8 @@ class SmoothingConfig:
     """The trade-off between jitter and lag (the same for every parameter, in its own unit)."""
 
     enabled: bool = True  # False: the tracked hands pass unfiltered
-    min_cutoff_hz: float = 1.0  # cutoff at rest: lower = smoother and more lag when slow
-    beta: float = 0.5  # cutoff rise per unit/s of speed: higher = less lag when fast
+    min_cutoff_hz: float = 4.0  # cutoff at rest: lower = smoother and more lag when slow
+    beta: float = 0.2  # cutoff rise per unit/s of speed: higher = less lag when fast
     derivative_cutoff_hz: float = 1.0  # cutoff of the speed estimate
     # Translation is in metres, so its speeds are ~10x smaller than joint speeds (rad/s): its
     # beta is scaled up by this so that both follow motion alike.

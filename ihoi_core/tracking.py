@@ -1,10 +1,12 @@
 """Hand tracks across the frames of one camera stream: stable ids for the hands a frame finds.
 
-Each frame's hands are matched to the live tracks by the mean distance of their 2D keypoints,
-in units of the track's box size, plus a penalty for a different side; pairs beyond the motion
-gate are never matched (Hungarian assignment on that cost). A track not seen for up to
-`keep_lost_s` can take back a hand with its id, with a wider gate, when it is the only lost track
-of that side and the hand the only unmatched one of that side. A stamp going backwards or a gap
+Each frame's hands are matched to the tracks by the mean distance of their 2D keypoints to the
+track's keypoints predicted at constant velocity, in units of the track's box size, plus a
+penalty for a different side; pairs beyond the motion gate (wider for each frame a track was not
+seen, e.g. hidden behind the other hand) are never matched (Hungarian assignment on that cost).
+A track not seen for up to `keep_lost_s` can also take back a hand with its id, with a wider
+gate, when it is the only lost track of that side and the hand the only unmatched one of that
+side (a hand that left the image and came back). A stamp going backwards or a gap
 longer than `reset_gap_s` (a looping bag, a paused stream) drops every track.
 """
 from __future__ import annotations
@@ -24,9 +26,13 @@ class TrackerConfig:
     """How hands are matched to tracks."""
 
     gate: float = 0.6  # largest mean keypoint motion per frame, in box sizes, for a match
-    side_penalty: float = 0.3  # cost added when the side differs (MediaPipe can flip it)
+    side_penalty: float = 0.1  # cost added when the side differs (MediaPipe often flips it)
     keep_lost_s: float = 1.0  # a lost track can take back a hand for this long
     return_gate: float = 3.0  # the gate (box sizes) for a hand coming back to a lost track
+    gate_growth: float = 0.25  # the gate grows by this per frame a track was not seen
+    missed_penalty: float = 0.1  # cost per frame a track was not seen (favours continuity)
+    max_predict_s: float = 0.3  # constant-velocity prediction of a lost track up to this long
+    velocity_smoothing: float = 0.5  # share of the newest frame in the velocity estimate
     reset_gap_s: float = 2.0  # a longer gap between frames (or a stamp going back) resets
 
 
@@ -40,6 +46,13 @@ class Track:
     box_size_px: float
     last_seen_s: float
     frames: int = 1  # frames it was seen in
+    velocity_px_s: np.ndarray = field(default_factory=lambda: np.zeros(2))  # keypoint mean
+    missed: int = 0  # frames since it was last seen
+
+    def predicted(self, stamp_s: float, max_predict_s: float) -> np.ndarray:
+        """(21, 2) keypoints expected at stamp_s (constant velocity, for max_predict_s)."""
+        dt_s = min(stamp_s - self.last_seen_s, max_predict_s)
+        return self.keypoints_2d + self.velocity_px_s * dt_s
 
 
 @dataclass
@@ -52,9 +65,12 @@ class Assignment:
     ended: list[int] = field(default_factory=list)  # ids of tracks dropped in this frame
 
 
-def keypoint_cost(track: Track, hand: HandResult, side_penalty: float) -> float:
-    """Mean 2D keypoint distance in the track's box sizes, plus the side penalty."""
-    motion = np.linalg.norm(hand.keypoints_2d - track.keypoints_2d, axis=1).mean()
+def keypoint_cost(track: Track, hand: HandResult, side_penalty: float,
+                  track_keypoints: np.ndarray | None = None) -> float:
+    """Mean 2D keypoint distance (to track_keypoints, default the last seen ones) in the
+    track's box sizes, plus the side penalty."""
+    reference = track.keypoints_2d if track_keypoints is None else track_keypoints
+    motion = np.linalg.norm(hand.keypoints_2d - reference, axis=1).mean()
     cost = float(motion / max(track.box_size_px, 1.0))
     return cost + (side_penalty if hand.handedness != track.handedness else 0.0)
 
@@ -82,12 +98,11 @@ class HandTracker:
         if self.last_stamp_s is not None and not (
                 0.0 <= stamp_s - self.last_stamp_s <= cfg.reset_gap_s):
             ended, reset = self.reset(), True
-        previous_s, self.last_stamp_s = self.last_stamp_s, stamp_s
-        live = [t for t in self.tracks.values() if t.last_seen_s == previous_s]
+        self.last_stamp_s = stamp_s
         ids: list[int | None] = [None] * len(hands)
-        self._match(hands, live, ids, cfg.gate)
-        lost = [t for t in self.tracks.values()
-                if t not in live and stamp_s - t.last_seen_s <= cfg.keep_lost_s]
+        self._match(hands, list(self.tracks.values()), ids, stamp_s)
+        taken = set(ids)
+        lost = [t for t in self.tracks.values() if t.missed > 0 and t.track_id not in taken]
         self._rematch(hands, lost, ids)
         new = [i is None for i in ids]
         for k, hand in enumerate(hands):
@@ -97,22 +112,33 @@ class HandTracker:
                 self.tracks[ids[k]] = Track(ids[k], hand.handedness, hand.keypoints_2d,
                                             hand.box_size_px, stamp_s, 0)
             track = self.tracks[ids[k]]
+            if track.frames > 0 and stamp_s > track.last_seen_s:
+                velocity = (hand.keypoints_2d - track.keypoints_2d).mean(0) / (
+                    stamp_s - track.last_seen_s)
+                track.velocity_px_s = (cfg.velocity_smoothing * velocity
+                                       + (1 - cfg.velocity_smoothing) * track.velocity_px_s)
             track.handedness, track.keypoints_2d = hand.handedness, hand.keypoints_2d
             track.box_size_px, track.last_seen_s = hand.box_size_px, stamp_s
             track.frames += 1
+            track.missed = -1  # 0 after the increment below
+        for track in self.tracks.values():
+            track.missed += 1
         for track_id in [t for t, track in self.tracks.items()
                          if stamp_s - track.last_seen_s > cfg.keep_lost_s]:
             del self.tracks[track_id]
             ended.append(track_id)
         return Assignment(ids, new, reset, ended)
 
-    def _match(self, hands: list[HandResult], tracks: list[Track], ids: list, gate: float):
-        """Hungarian assignment of hands to live tracks within the gate (fills ids)."""
+    def _match(self, hands: list[HandResult], tracks: list[Track], ids: list, stamp_s: float):
+        """Hungarian assignment of hands to tracks within their gates (fills ids)."""
         if not hands or not tracks:
             return
-        cost = np.array([[keypoint_cost(t, h, self.config.side_penalty) for t in tracks]
-                         for h in hands])
-        cost = np.where(cost <= gate, cost, _NO_MATCH)
+        cfg = self.config
+        expected = [t.predicted(stamp_s, cfg.max_predict_s) for t in tracks]
+        cost = np.array([[keypoint_cost(t, h, cfg.side_penalty, e) + cfg.missed_penalty * t.missed
+                          for t, e in zip(tracks, expected)] for h in hands])
+        gates = np.array([cfg.gate * (1.0 + cfg.gate_growth * t.missed) for t in tracks])
+        cost = np.where(cost <= gates[None], cost, _NO_MATCH)
         for row, col in zip(*linear_sum_assignment(cost)):
             if cost[row, col] < _NO_MATCH:
                 ids[row] = tracks[col].track_id

@@ -6,9 +6,11 @@ into the tracked one, so raw and filtered come from the same fits. Per true hand
 fitted hand by its 2D keypoints) it reports:
 - jitter: RMS of the second difference over frames, of the joint angles (rad/frame^2) and of the
   wrist position (mm/frame^2), raw, filtered and of the truth itself (its motion);
-- lag: the shift (frames, sub-frame by a parabola through the peak) that maximizes the
-  cross-correlation of the estimate's frame-to-frame change with the truth's, over the joint
-  angles and the wrist position; positive = the estimate is late;
+- lag: the shift (frames, to 0.05) that best aligns the estimate with the truth (the peak of
+  their cross-correlation, as the least squared difference), over the joint angles and over
+  the wrist position; positive = the estimate is late. MediaPipe's own errors are not white and
+  often larger than the motion, so the raw fits' lag against the truth is not 0 either: the
+  filter's own lag is also measured against the raw fits it was given ('vs raw');
 - id switches: changes of the matched track id along a true hand (a new id after leaving the
   image counts);
 - object ('grasp' sequences, steady part): F@5 in the wrist frame per frame (raw) and fused,
@@ -54,29 +56,30 @@ def second_difference_rms(series: np.ndarray, runs: list[slice]) -> float:
 
 
 def lag_frames(estimate: np.ndarray, truth: np.ndarray, runs: list[slice]) -> float:
-    """Shift (frames) of the cross-correlation peak of the frame-to-frame changes: estimate
-    (N, C) against truth (N, C), summed over the channels and runs; > 0 = estimate late."""
-    lags = np.arange(-MAX_LAG, MAX_LAG + 1)
-    score = np.zeros(len(lags))
+    """The shift s (frames, in 0.05 steps) that best aligns estimate (N, C) with truth (N, C):
+    the peak of their cross-correlation, taken as the least mean squared difference of
+    estimate[k + s] (linear between frames) and truth[k], each channel's mean offset removed,
+    over the runs; > 0 = the estimate is late."""
+    shifts = np.arange(-MAX_LAG, MAX_LAG + 1e-9, 0.05)
+    cost = np.zeros(len(shifts))
+    count = 0
     for run in runs:
-        e, t = np.diff(estimate[run], axis=0), np.diff(truth[run], axis=0)
-        if len(e) <= 2 * MAX_LAG:
+        e, t = estimate[run], truth[run]
+        n = len(e)
+        if n <= 2 * MAX_LAG + 2:
             continue
-        e, t = e - e.mean(0), t - t.mean(0)
-        for i, lag in enumerate(lags):  # estimate[k + lag] against truth[k]
-            if lag >= 0:
-                score[i] += (e[lag:] * t[:len(t) - lag]).sum()
-            else:
-                score[i] += (e[:lag] * t[-lag:]).sum()
-    if not score.any():
+        k = np.arange(MAX_LAG, n - MAX_LAG - 1)  # frames every shift can reach
+        count += len(k)
+        for i, shift in enumerate(shifts):
+            position = k + shift
+            low = np.floor(position).astype(int)
+            w = (position - low)[:, None]
+            shifted = e[low] * (1 - w) + e[low + 1] * w
+            difference = shifted - t[k]
+            cost[i] += ((difference - difference.mean(0)) ** 2).sum()
+    if count == 0:
         return float('nan')
-    i = int(np.argmax(score))
-    if 0 < i < len(lags) - 1:  # parabola through the peak and its neighbours
-        a, b, c = score[i - 1], score[i], score[i + 1]
-        denominator = a - 2 * b + c
-        offset = 0.5 * (a - c) / denominator if denominator != 0 else 0.0
-        return float(lags[i] + offset)
-    return float(lags[i])
+    return float(shifts[int(np.argmin(cost))])
 
 
 def _runs(mask: np.ndarray) -> list[slice]:
@@ -89,6 +92,23 @@ def _runs(mask: np.ndarray) -> list[slice]:
             runs.append(slice(start, k))
             start = None
     return runs
+
+
+def match_truth(true_keypoints: list[np.ndarray], hands: list) -> list[int | None]:
+    """For each true hand's (21, 2) keypoints, the index of its fitted hand (one-to-one, by
+    mean keypoint error, within MATCH_FRACTION of its box), or None."""
+    from scipy.optimize import linear_sum_assignment
+    out = [None] * len(true_keypoints)
+    if not hands:
+        return out
+    errors = np.array([[np.linalg.norm(h.keypoints_2d - kp, axis=1).mean() for h in hands]
+                       for kp in true_keypoints])
+    limits = np.array([MATCH_FRACTION * np.ptp(kp, 0).max() for kp in true_keypoints])
+    errors = np.where(errors <= limits[:, None], errors, 1e9)
+    for j, i in zip(*linear_sum_assignment(errors)):
+        if errors[j, i] < 1e9:
+            out[j] = int(i)
+    return out
 
 
 def _w_points(mesh, c_T_w: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
@@ -112,13 +132,10 @@ def run_sequence(sequence, video, rng: np.random.Generator) -> tuple[list, list[
         video.update(result, k / sequence.fps, grids)
         update_ms.append((time.perf_counter() - start) * 1000.0)
         meshes = {id(item.hand): item.mesh for item in result.objects}
-        for j, truth in enumerate(sequence.hands):
-            box = float((truth.keypoints_2d[k].max(0) - truth.keypoints_2d[k].min(0)).max())
-            errors = [np.linalg.norm(h.keypoints_2d - truth.keypoints_2d[k], axis=1).mean()
-                      for h in raw_hands]
-            if not errors or min(errors) > MATCH_FRACTION * box:
+        matches = match_truth([t.keypoints_2d[k] for t in sequence.hands], raw_hands)
+        for j, i in enumerate(matches):
+            if i is None:
                 continue
-            i = int(np.argmin(errors))
             raw, hand = raw_hands[i], result.hands[i]
             frames[j][k] = _Frame(
                 raw.articulation, raw.c_T_w, hand.articulation, hand.c_T_w, hand.track_id,
@@ -157,6 +174,9 @@ def hand_figures(truth, frames: list) -> dict:
     out['joint_lag_filtered'] = lag_frames(art, true_art, runs)
     out['wrist_lag_raw'] = lag_frames(raw_t, true_t, runs)
     out['wrist_lag_filtered'] = lag_frames(t, true_t, runs)
+    # The filter's own lag: the filtered against the raw fits it was given (no fitting error).
+    out['joint_lag_vs_raw'] = lag_frames(art, raw_art, runs)
+    out['wrist_lag_vs_raw'] = lag_frames(t, raw_t, runs)
     ids = [frames[k].track_id for k in idx]
     out['track_ids'] = sorted(set(ids))
     out['id_switches'] = int(sum(a != b for a, b in zip(ids, ids[1:])))
@@ -233,6 +253,8 @@ def summary(sequences: list[dict]) -> dict:
            'joint_lag_filtered': mean('joint_lag_filtered'),
            'wrist_lag_filtered': mean('wrist_lag_filtered'),
            'joint_lag_raw': mean('joint_lag_raw'), 'wrist_lag_raw': mean('wrist_lag_raw'),
+           'joint_lag_vs_raw': mean('joint_lag_vs_raw'),
+           'wrist_lag_vs_raw': mean('wrist_lag_vs_raw'),
            'id_switches': int(sum(h.get('id_switches', 0) for h in hands)),
            'id_switches_two_hands': int(sum(h.get('id_switches', 0) for s in sequences
                                             if len(s['hands']) > 1 for h in s['hands'])),
@@ -261,7 +283,8 @@ def format_report(report: dict) -> str:
                 f"(truth {h['joint_jitter_truth']:.4f}); wrist {h['wrist_jitter_raw_mm']:.2f} -> "
                 f"{h['wrist_jitter_filtered_mm']:.2f} mm (truth {h['wrist_jitter_truth_mm']:.2f});"
                 f" lag joints {h['joint_lag_raw']:+.2f} -> {h['joint_lag_filtered']:+.2f}, wrist "
-                f"{h['wrist_lag_raw']:+.2f} -> {h['wrist_lag_filtered']:+.2f} frames; ids "
+                f"{h['wrist_lag_raw']:+.2f} -> {h['wrist_lag_filtered']:+.2f} frames (vs raw "
+                f"{h['joint_lag_vs_raw']:+.2f}, {h['wrist_lag_vs_raw']:+.2f}); ids "
                 f"{h['track_ids']}, {h['id_switches']} switches")
         o = s['object']
         if o:
@@ -274,7 +297,8 @@ def format_report(report: dict) -> str:
                  f"{m['joint_jitter_ratio']:.2f}, wrist {m['wrist_jitter_ratio']:.2f} (goal <= "
                  f"0.5); lag joints {m['joint_lag_filtered']:+.2f}, wrist "
                  f"{m['wrist_lag_filtered']:+.2f} frames (raw {m['joint_lag_raw']:+.2f}, "
-                 f"{m['wrist_lag_raw']:+.2f}; goal <= 1); id switches {m['id_switches']} (two-"
+                 f"{m['wrist_lag_raw']:+.2f}; filtered vs raw {m['joint_lag_vs_raw']:+.2f}, "
+                 f"{m['wrist_lag_vs_raw']:+.2f}; goal <= 1); id switches {m['id_switches']} (two-"
                  f"hand sequences {m['id_switches_two_hands']}; goal 0); update "
                  f"{m['update_ms_median']:.1f} ms/frame median (goal <= 10)")
     if 'f5_ratio' in m:

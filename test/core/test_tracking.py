@@ -51,9 +51,21 @@ def test_a_hand_away_too_long_or_ambiguous_gets_a_new_id():
     tracker = HandTracker()
     tracker.update([_hand('right', (100.0, 200.0)), _hand('right', (300.0, 200.0))], 0.0)
     tracker.update([], 0.1)
-    # Two lost right hands, two returning: which is which is not clear, so both are new.
-    back = tracker.update([_hand('right', (150.0, 200.0)), _hand('right', (250.0, 200.0))], 0.2)
+    # Two lost right hands, two returning far from both: which is which is not clear.
+    back = tracker.update([_hand('right', (400.0, 300.0)), _hand('right', (0.0, 300.0))], 0.2)
     assert back.track_ids == [2, 3]
+
+
+def test_a_hand_hidden_behind_the_other_is_found_again_where_its_motion_leads():
+    tracker = HandTracker()
+    ids = []
+    for k in range(30):  # the left hand passes behind the right one: unseen for frames 12-17
+        right = _hand('right', (300.0, 200.0))
+        left = _hand('left', (100.0 + 15.0 * k, 200.0))
+        hands = [right] if 12 <= k <= 17 else [right, left]
+        ids.append(tracker.update(hands, k / 30.0).track_ids)
+    assert all(frame == [0, 1] for frame in ids if len(frame) == 2)
+    assert all(frame == [0] for frame in ids if len(frame) == 1)
 
 
 def test_a_jump_beyond_the_gate_is_a_new_track():
