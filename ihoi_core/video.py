@@ -61,9 +61,11 @@ class GridRecorder:
 
 @dataclass
 class _TrackState:
+    """One side of one track: MediaPipe flips a hand's side now and then (a left fit's
+    c_T_w is mirrored), so each side keeps its own filters and fused object."""
+
     smoother: HandSmoother
     fused: FusedObject
-    handedness: str
     last_stamp_s: float
 
 
@@ -78,7 +80,7 @@ class VideoPipeline:
         self.pipeline = pipeline
         self.config = config
         self.tracker = HandTracker(config.tracker)
-        self.states: dict[int, _TrackState] = {}
+        self.states: dict[tuple[int, str], _TrackState] = {}  # (track id, side)
         self.recorder = None
         self.can_smooth = hasattr(pipeline, 'hand_result')
         model = getattr(pipeline, 'object_model', None)
@@ -111,15 +113,16 @@ class VideoPipeline:
         assignment = self.tracker.update(result.hands, stamp_s)
         if assignment.reset:
             self.states.clear()
-        for track_id in assignment.ended:
-            self.states.pop(track_id, None)
+        for key in [key for key in self.states if key[0] in assignment.ended]:
+            del self.states[key]
         new_hands = {}
         for hand, track_id, new in zip(result.hands, assignment.track_ids, assignment.new):
-            state = self.states.get(track_id)
-            if new or state is None or state.handedness != hand.handedness:
+            key = (track_id, hand.handedness)
+            state = self.states.get(key)
+            if new or state is None:
                 state = _TrackState(HandSmoother(self.config.smoothing),
-                                    FusedObject(self.config.fusion), hand.handedness, stamp_s)
-                self.states[track_id] = state
+                                    FusedObject(self.config.fusion), stamp_s)
+                self.states[key] = state
             new_hands[id(hand)] = self._smoothed(hand, track_id, state, stamp_s,
                                                  result.intrinsics)
             state.last_stamp_s = stamp_s
@@ -147,7 +150,7 @@ class VideoPipeline:
         the per-frame mesh moved with the hand."""
         if grid is not None and self.config.fusion.enabled:
             from ihoi_core.sdf.object_model import grid_mesh
-            state = self.states[hand.track_id]
+            state = self.states[(hand.track_id, hand.handedness)]
             fused = state.fused.add(grid[0], hand.articulation, hand.score)
             max_gap = self.recorder.model.config.max_gap_to_hand_m
             mesh, status = grid_mesh(fused, hand, grid[1], max_gap)

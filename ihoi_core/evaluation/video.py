@@ -31,7 +31,7 @@ from ihoi_core.geometry import invert_transform, transform_points
 
 MATCH_FRACTION = 0.25  # a fit matches a true hand within this share of its keypoint box
 MAX_LAG = 6  # frames searched either way
-SURFACE_POINTS = 3000
+SURFACE_POINTS = 20000  # per mesh: dense enough that resampling one mesh changes little
 
 
 @dataclass
