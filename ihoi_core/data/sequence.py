@@ -259,7 +259,7 @@ def save_sequence(path: Path, sequence: Sequence) -> None:
     """One .npz with everything (see the module docstring)."""
     K = sequence.intrinsics
     arrays = {'kind': np.array(sequence.kind), 'fps': np.float32(sequence.fps),
-              'images': sequence.images, 'K': K.K.astype(np.float32),
+              'images': sequence.images, 'K': K.K,
               'size': np.array([K.width, K.height]), 'o_surface': sequence.o_surface,
               'w_T_o': sequence.w_T_o, 'grasped': sequence.grasped,
               'hand_handedness': np.array([h.handedness for h in sequence.hands]),
