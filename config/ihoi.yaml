@@ -46,9 +46,9 @@ ihoi_node:
     # One Euro smoothing of each track's joints, wrist and scale
     smoothing: true
     # One Euro cutoff at rest, Hz: lower = smoother, more lag (0.01 to 100)
-    smoothing_min_cutoff_hz: 1.0
+    smoothing_min_cutoff_hz: 4.0
     # One Euro cutoff rise with speed: higher = less lag in motion (0 to 100)
-    smoothing_beta: 0.5
+    smoothing_beta: 0.2
     # Fuse each track's object SDF over a steady grasp (wrist frame)
     fuse_object: true
     # Publish ~/debug_image (drawn only while something subscribes) (dynamic)
