@@ -148,7 +148,8 @@ class HandTracker:
         side and within the return gate."""
         for side in ('left', 'right'):
             side_lost = [t for t in lost if t.handedness == side]
-            side_hands = [k for k, h in enumerate(hands) if ids[k] is None and h.handedness == side]
+            side_hands = [k for k, h in enumerate(hands)
+                          if ids[k] is None and h.handedness == side]
             if len(side_lost) == 1 and len(side_hands) == 1:
                 track, k = side_lost[0], side_hands[0]
                 if keypoint_cost(track, hands[k], 0.0) <= self.config.return_gate:

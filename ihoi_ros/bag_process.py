@@ -337,8 +337,9 @@ def process_bag(config: BagProcessConfig, pipeline, progress_stream=None,
 
     `pipeline`: a callable `(image_rgb, intrinsics | None) -> PipelineResult` (ihoi_core's
     Pipeline). `video_config`: ihoi_core.video's VideoConfig (track ids, smoothing, fusion over
-    the frames); None = each frame on its own. Raises FileNotFoundError / FileExistsError / ValueError / BagError before anything
-    is written (missing input, existing output, unknown topic, unreadable bag). Errors while
+    the frames); None = each frame on its own. Raises FileNotFoundError / FileExistsError /
+    ValueError / BagError before anything is written (missing input, existing output, unknown
+    topic, unreadable bag). Errors while
     running (damaged message, bad frame) end the run: the returned summary has status 'partial'
     and the error, and the outputs hold everything before it. Ctrl-C gives 'interrupted'.
     """

@@ -290,7 +290,8 @@ def format_report(report: dict) -> str:
         if o:
             lines.append(f"  object over {o['steady_frames']} steady frames: F@5 per frame "
                          f"{o['f5_per_frame']:.3f}, fused {o['f5_fused']:.3f} (last "
-                         f"{o['f5_fused_last']:.3f}); mesh change {o['mesh_change_per_frame_mm']:.2f}"
+                         f"{o['f5_fused_last']:.3f}); mesh change "
+                         f"{o['mesh_change_per_frame_mm']:.2f}"
                          f" -> {o['mesh_change_fused_mm']:.2f} mm")
     m = report['summary']
     lines.append(f"summary over {m['hands']} hands: jitter ratio joints "
