@@ -31,6 +31,14 @@ class PipelineSettings:
     # torch intra-op threads of the object stage; 0 = torch's default (one per core). One: two
     # threads collapse beside any busy process (docs/realtime.md).
     torch_threads: int = 1
+    # Over a stream's frames (video.py): track ids, One Euro smoothing, the fused object.
+    tracks: bool = True  # track ids (Marker ids, ~/hand_tracks); off = each frame on its own
+    smoothing: bool = True  # smooth each track's joints, wrist pose and scale
+    smoothing_min_cutoff_hz: float = 4.0  # One Euro cutoff at rest: lower = smoother, more lag
+    smoothing_beta: float = 0.2  # One Euro cutoff rise with speed: higher = less lag in motion
+    # Fuse each track's object over a steady grasp; off: measured worse than per frame
+    # (docs/video.md).
+    fuse_object: bool = False
 
     def pipeline_config(self):
         """The PipelineConfig these settings give (ValueError for a bad hand or hand length)."""
@@ -44,6 +52,18 @@ class PipelineSettings:
                                                self.hand_search_budget_ms),
             fit=HandFitConfig(hand_length_m=self.hand_length_m or None), refine=self.refine,
             refinement=RefineConfig(iterations=self.refine_iterations))
+
+
+    def video_config(self):
+        """The VideoConfig these settings give (ValueError for bad smoothing values)."""
+        from ihoi_core.fusion import FusionConfig
+        from ihoi_core.smoothing import SmoothingConfig
+        from ihoi_core.video import VideoConfig
+        return VideoConfig(
+            tracks=self.tracks, fusion=FusionConfig(enabled=self.fuse_object),
+            smoothing=SmoothingConfig(enabled=self.smoothing,
+                                      min_cutoff_hz=self.smoothing_min_cutoff_hz,
+                                      beta=self.smoothing_beta))
 
 
 def build_pipeline(settings: PipelineSettings):

@@ -275,13 +275,18 @@ class _FrameExporter:
 class _FrameProcessor:
     """One image message -> the node's messages (and the pieces the exporter needs)."""
 
-    def __init__(self, pipeline, config: BagProcessConfig):
+    def __init__(self, pipeline, config: BagProcessConfig, video_config=None):
         from rclpy.serialization import deserialize_message
+        from ihoi_core.video import VideoPipeline
         from sensor_msgs.msg import CameraInfo, CompressedImage, Image
         self._deserialize = deserialize_message
         self._classes = {IMAGE_TYPE: Image, COMPRESSED_TYPE: CompressedImage,
                          CAMERA_INFO_TYPE: CameraInfo}
         self.pipeline, self.config = pipeline, config
+        # Track ids, smoothing and fusion over the bag's frames (video_config None or tracks off:
+        # each frame on its own); a stamp going back (a looped recording) starts afresh.
+        self.video = VideoPipeline(pipeline, video_config) \
+            if video_config is not None and video_config.tracks else None
         self.camera_intrinsics = None  # of the last usable CameraInfo
         self.camera_info_problems: list[str] = []  # each kind of unusable CameraInfo, once
         self.max_pixels = getattr(getattr(pipeline, 'config', None), 'max_image_pixels',
@@ -320,16 +325,21 @@ class _FrameProcessor:
             config = self.config
             intrinsics = CameraIntrinsics.from_values(width, height, config.fx, config.fy,
                                                       config.cx, config.cy)
-        return image_rgb, self.pipeline(image_rgb, intrinsics)
+        if self.video is None:
+            return image_rgb, self.pipeline(image_rgb, intrinsics)
+        stamp_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        return image_rgb, self.video(image_rgb, intrinsics, stamp_s)
 
 
 def process_bag(config: BagProcessConfig, pipeline, progress_stream=None,
-                on_frame=None) -> BagSummary:
+                on_frame=None, video_config=None) -> BagSummary:
     """Run `pipeline` on every image of `config.input` and write `config.output`.
 
     `pipeline`: a callable `(image_rgb, intrinsics | None) -> PipelineResult` (ihoi_core's
-    Pipeline). Raises FileNotFoundError / FileExistsError / ValueError / BagError before anything
-    is written (missing input, existing output, unknown topic, unreadable bag). Errors while
+    Pipeline). `video_config`: ihoi_core.video's VideoConfig (track ids, smoothing, fusion over
+    the frames); None = each frame on its own. Raises FileNotFoundError / FileExistsError /
+    ValueError / BagError before anything is written (missing input, existing output, unknown
+    topic, unreadable bag). Errors while
     running (damaged message, bad frame) end the run: the returned summary has status 'partial'
     and the error, and the outputs hold everything before it. Ctrl-C gives 'interrupted'.
     `on_frame(frame, message, header, result)`, when given, is called after each frame is
@@ -338,13 +348,13 @@ def process_bag(config: BagProcessConfig, pipeline, progress_stream=None,
     source = Path(config.input)
     reader = BagReader(source)
     try:
-        return _process(config, pipeline, reader, progress_stream, on_frame)
+        return _process(config, pipeline, reader, progress_stream, on_frame, video_config)
     finally:
         reader.close()
 
 
 def _process(config: BagProcessConfig, pipeline, reader: BagReader,
-             progress_stream, on_frame) -> BagSummary:
+             progress_stream, on_frame=None, video_config=None) -> BagSummary:
     topics = reader.topics
     image_topic, info_topic = choose_topics(topics, config.image_topic, config.camera_info_topic)
     output = Path(config.output)
@@ -362,7 +372,7 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
                          frames_total=topics[image_topic].count)
     summary.notes += [reader.recovery] if reader.recovery else []
     storage = config.storage or storage_of(Path(config.input)) or 'sqlite3'
-    run = _Run(config, pipeline, summary, BagWriter(output, storage), on_frame)
+    run = _Run(config, pipeline, summary, BagWriter(output, storage), on_frame, video_config)
     progress = progress_bar(summary.frames_total, 'frame', stream=progress_stream)
     start_s = time.monotonic()
     try:
@@ -395,10 +405,10 @@ class _Run:
     """The output side of one run: the bag writer, the exporter and the summary's counts."""
 
     def __init__(self, config: BagProcessConfig, pipeline, summary: BagSummary,
-                 writer: BagWriter, on_frame=None):
+                 writer: BagWriter, on_frame=None, video_config=None):
         self.config, self.summary, self.writer = config, summary, writer
         self.on_frame = on_frame
-        self.processor = _FrameProcessor(pipeline, config)
+        self.processor = _FrameProcessor(pipeline, config, video_config)
         self.out_topics = [(topic, f'/{config.node_name}/{topic.name}')  # as the node's
                            for topic in OUTPUT_TOPICS
                            if topic.name != 'debug_image' or config.debug_image]
@@ -453,7 +463,7 @@ class _Run:
     def _bad_frame(self, message: BagMessage, header, error: InputError) -> None:
         """Stop (BagError), or skip with DELETE markers so each frame still has its Marker."""
         from ihoi_ros.result_messages import (HAND_MARKER_NS, OBJECT_MARKER_NS,
-                                              delete_marker_bytes)
+                                              delete_marker_bytes, used_marker_ids)
         summary = self.summary
         what = (f'frame {summary.frames + 1} (message {message.index + 1}, '
                 f'{message.topic.name} stamp {header.stamp.sec}.{header.stamp.nanosec:09d}): '
@@ -463,7 +473,7 @@ class _Run:
         summary.notes.append(f'skipped {what}')
         self.copy(message)
         for ns, suffix in ((HAND_MARKER_NS, 'hand_mesh'), (OBJECT_MARKER_NS, 'object_mesh')):
-            for marker_id in reversed(range(self._marker_ids)):  # id 0 last, as the node's
+            for marker_id in reversed(used_marker_ids(self._marker_ids)):  # id 0 last
                 self.writer.write(f'/{self.config.node_name}/{suffix}', message.timestamp_ns,
                                   delete_marker_bytes(header, ns, marker_id))
         self._marker_ids = 1

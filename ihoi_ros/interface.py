@@ -62,17 +62,20 @@ def _side_topics(side: str) -> tuple[Topic, ...]:
 
 OUTPUT_TOPICS = (
     Topic('hand_joint_states', _JOINT_STATE, 'joint_state',
-          "The chosen hand's 45 joint angles (MANO order, axis-angle components)"),
+          "The chosen hand's 45 joint angles (MANO order, axis-angle)"),
     Topic('hand_keypoints', _POSE_ARRAY, 'keypoints',
           "The chosen hand's 21 keypoints, MediaPipe order, camera frame"),
     Topic('wrist_pose', _POSE, 'wrist_pose', "The chosen hand's wrist pose (camera from wrist)"),
     *_side_topics('left'),
     *_side_topics('right'),
     Topic('hand_mesh', _MARKER, 'hand_marker',
-          'Hand meshes, TRIANGLE_LIST, camera frame: id 0 the chosen hand, id k the k-th other '
-          'hand; DELETE when absent', others='other_hand_markers'),
+          'Hand meshes (TRIANGLE_LIST), one Marker id per hand; DELETE when gone',
+          others='other_hand_markers'),
     Topic('object_mesh', _MARKER, 'object_marker', 'Object meshes, id k the object of hand k',
           others='other_object_markers'),
+    Topic('hand_tracks', 'visualization_msgs/msg/MarkerArray', 'hand_tracks',
+          "Per hand, chosen first: a text Marker at its wrist, id = the hand's Marker id "
+          '(its track id), text = its side'),
     Topic('debug_image', 'sensor_msgs/msg/Image', 'debug_image',
           'The image with the fitted hands drawn over it (publish_debug_image)'),
 )
@@ -85,14 +88,15 @@ DIAGNOSTICS = ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
 
 
 def parameter(default, description: str, *, range: tuple | None = None,  # noqa: A002
-              choices: tuple = (), read_only: bool = True):
+              choices: tuple = (), read_only: bool = True, joins_previous: bool = False):
     """A NodeSettings field: a ROS parameter with its descriptor's contents.
 
     `range`: inclusive (low, high); `choices`: the accepted values; `read_only`: cannot change
-    once the node runs.
+    once the node runs; `joins_previous`: shares the previous parameter's row in the README.
     """
     return field(default=default, metadata={'description': description, 'range': range,
-                                            'choices': choices, 'read_only': read_only})
+                                            'choices': choices, 'read_only': read_only,
+                                            'joins_previous': joins_previous})
 
 
 _PIPELINE = PipelineSettings()
@@ -104,40 +108,40 @@ class NodeSettings:
     """The node's parameters: each field is a ROS parameter of the same name and default."""
 
     image_topic: str = parameter(
-        'image', 'Input sensor_msgs/Image topic (rgb8, bgr8, rgba8, bgra8, mono8)')
+        'image', 'Input Image topic; rgb8, bgr8, rgba8, bgra8 or mono8')
     image_transport: str = parameter(
-        'raw', 'raw (Image on image_topic) or compressed (CompressedImage on '
-        "<image_topic>/compressed); image_transport's names, jpeg or png",
+        'raw', 'raw or compressed (CompressedImage on <image_topic>/compressed); '
+        "image_transport's names, jpeg or png",
         choices=IMAGE_TRANSPORTS)
     camera_info_topic: str = parameter(
         '', "Input CameraInfo topic ('' = <image namespace>/camera_info); 'none' = use fx, "
         'fy, cx, cy. An unusable one (K zero, NaN) is ignored with a warning')
     qos: str = parameter(
-        'auto', 'Input reliability: auto = as the image publishers (reliable if all are), '
-        'reliable or best_effort', choices=QOS_CHOICES)
+        'auto', 'Input reliability: auto, reliable or best_effort; auto = as the image '
+        'publishers (reliable if all are)', choices=QOS_CHOICES)
     hand: str = parameter(
-        _PIPELINE.hand, 'Which hands get an object: all (Marker id k = hand k), the largest, '
-        'or the largest right or left',
+        _PIPELINE.hand, 'Which hands get an object: all, largest, right or left; all: every '
+        'hand its own, the others: the largest (of that side)',
         choices=HAND_CHOICES, read_only=False)
     max_hands: int = parameter(_PIPELINE.max_hands, 'Hands MediaPipe looks for per frame',
                                range=(1, 4))
     tracking: bool = parameter(
-        _PIPELINE.tracking, "MediaPipe's video mode: follow hands between frames (frames in "
+        _PIPELINE.tracking, "MediaPipe's video mode; follows hands between frames (frames in "
         'order)')
     hand_length_m: float = parameter(
         _PIPELINE.hand_length_m, "The operator's hand length, wrist to middle fingertip, "
         'metres; 0 = estimate',
         range=(0.0, 0.4))
     fx: float = parameter(
-        0.0, 'Focal length x, pixels, until a usable CameraInfo; 0 = not given (one focal '
+        0.0, 'Intrinsics, pixels, until a usable CameraInfo; fx: 0 = not given (one focal '
         'length serves both axes; none: the longer image side)', range=_PIXELS,
         read_only=False)
     fy: float = parameter(0.0, 'Focal length y, pixels (as fx)', range=_PIXELS,
-                          read_only=False)
+                          read_only=False, joins_previous=True)
     cx: float = parameter(0.0, 'Principal point x, pixels (as fx); 0 = the image centre',
-                          range=_PIXELS, read_only=False)
+                          range=_PIXELS, read_only=False, joins_previous=True)
     cy: float = parameter(0.0, 'Principal point y, pixels (as fx); 0 = the image centre',
-                          range=_PIXELS, read_only=False)
+                          range=_PIXELS, read_only=False, joins_previous=True)
     checkpoint: str = parameter(
         _PIPELINE.checkpoint, "Object model weights ('' = the shipped ones); 'none' = hands "
         'only')
@@ -145,23 +149,41 @@ class NodeSettings:
         _PIPELINE.mesh_resolution, 'Finest marching-cubes grid of the object mesh, cells per side',
         choices=MESH_RESOLUTIONS)
     refine: bool = parameter(
-        _PIPELINE.refine, 'Refine the hand against the predicted object (a second object pass)')
+        _PIPELINE.refine, 'Refine the hand against the object, refine_iterations Adam steps; '
+        'a second object pass')
     refine_iterations: int = parameter(_PIPELINE.refine_iterations,
-                                       'Adam steps of the refinement', range=(1, 200))
+                                       'Adam steps of the refinement', range=(1, 200),
+                                       joins_previous=True)
+    tracks: bool = parameter(
+        _PIPELINE.tracks, 'Track ids as Marker ids and on ~/hand_tracks; smoothing and '
+        'fusion need it')
+    smoothing: bool = parameter(_PIPELINE.smoothing,
+                                "One Euro smoothing of each track's joints, wrist and scale; "
+                                'smoothing_min_cutoff_hz and smoothing_beta trade jitter for lag')
+    smoothing_min_cutoff_hz: float = parameter(
+        _PIPELINE.smoothing_min_cutoff_hz, 'One Euro cutoff at rest, Hz: lower = smoother, '
+        'more lag', range=(0.01, 100.0), joins_previous=True)
+    smoothing_beta: float = parameter(
+        _PIPELINE.smoothing_beta, 'One Euro cutoff rise with speed: higher = less lag in motion',
+        range=(0.0, 100.0), joins_previous=True)
+    fuse_object: bool = parameter(
+        _PIPELINE.fuse_object, "Fuse each track's object over a steady grasp; SDF average in "
+        'the wrist frame')
     publish_debug_image: bool = parameter(
-        True, 'Publish ~/debug_image (drawn only while something subscribes)', read_only=False)
+        True, 'Publish ~/debug_image; drawn only while something subscribes', read_only=False)
     hand_search_budget_ms: float = parameter(
-        _PIPELINE.hand_search_budget_ms, 'Time a second MediaPipe pass on image tiles may add '
-        'when no hand or only a small one was found; 0 = off (off with tracking)',
+        _PIPELINE.hand_search_budget_ms, 'Budget of a second MediaPipe pass on tiles, ms; '
+        'runs when no hand or only a small one was found; 0 = off (off with tracking)',
         range=(0.0, 1000.0))
     torch_threads: int = parameter(
-        _PIPELINE.torch_threads, 'Torch intra-op threads of the object stage; 0 = torch default',
+        _PIPELINE.torch_threads, 'Torch threads of the object stage; 0 = torch default',
         range=(0, 64))
     max_image_pixels: int = parameter(
         _PIPELINE.max_image_pixels, 'Larger images are skipped with a warning',
         range=(1, 1 << 28))
     diagnostics_period_s: float = parameter(
-        5.0, 'Seconds between summaries on /diagnostics and in the log', range=(0.5, 600.0))
+        5.0, 'Seconds between diagnostics summaries; on /diagnostics and in the log',
+        range=(0.5, 600.0))
 
     def pipeline_settings(self) -> PipelineSettings:
         """The pipeline's part of these settings."""
@@ -179,6 +201,7 @@ class ParameterSpec:
     range: tuple | None
     choices: tuple
     read_only: bool
+    joins_previous: bool = False
 
     @property
     def type(self) -> type:
@@ -283,11 +306,18 @@ def parameters_markdown() -> str:
 
 def parameters_brief_markdown() -> str:
     """The README's parameter table: name, default and the description's first clause."""
+    groups = []  # [specs sharing a row]
+    for spec in PARAMETERS:
+        if spec.joins_previous and groups:
+            groups[-1].append(spec)
+        else:
+            groups.append([spec])
     rows = ['| parameter | default | meaning |', '|---|---|---|']
-    rows += [f'| `{spec.name}` | `{yaml_value(spec.default)}` | {spec.summary} |'
-             for spec in PARAMETERS]
-    return '\n'.join(rows + ['', 'Values, ranges and details: '
-                              '[docs/parameters.md](docs/parameters.md).'])
+    for group in groups:
+        names = ', '.join(f'`{spec.name}`' for spec in group)
+        defaults = ' / '.join(dict.fromkeys(f'`{yaml_value(spec.default)}`' for spec in group))
+        rows.append(f'| {names} | {defaults} | {group[0].summary} |')
+    return '\n'.join(rows + ['', 'Details: [docs/parameters.md](docs/parameters.md).'])
 
 
 def topics_markdown() -> str:
