@@ -53,8 +53,8 @@ ihoi_node:
     fuse_object: false
     # Publish ~/debug_image; drawn only while something subscribes (dynamic)
     publish_debug_image: true
-    # Budget of a second MediaPipe pass on tiles, ms; runs when no hand or only a small one was
-    # found; 0 = off (off with tracking) (0 to 1000)
+    # Budget of a second MediaPipe pass on tiles, milliseconds; runs when no hand or only a small
+    # one was found; 0 = off (off with tracking) (0 to 1000)
     hand_search_budget_ms: 0.0
     # Torch threads of the object stage; 0 = torch default (0 to 64)
     torch_threads: 1

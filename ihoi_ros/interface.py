@@ -172,7 +172,7 @@ class NodeSettings:
     publish_debug_image: bool = parameter(
         True, 'Publish ~/debug_image; drawn only while something subscribes', read_only=False)
     hand_search_budget_ms: float = parameter(
-        _PIPELINE.hand_search_budget_ms, 'Budget of a second MediaPipe pass on tiles, ms; '
+        _PIPELINE.hand_search_budget_ms, 'Budget of a second MediaPipe pass on tiles, milliseconds; '
         'runs when no hand or only a small one was found; 0 = off (off with tracking)',
         range=(0.0, 1000.0))
     torch_threads: int = parameter(

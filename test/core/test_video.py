@@ -108,7 +108,8 @@ def test_the_fused_object_is_closer_to_the_sphere_than_each_frame():
     rng = np.random.default_rng(5)
     frames = [[_detection('right', 0.0, rng)] for _ in range(8)]
     model = _NoisySphere(rng)
-    video = _video(frames, VideoConfig(fusion=FusionConfig(truncation=1.0)), model)
+    video = _video(frames, VideoConfig(fusion=FusionConfig(enabled=True, truncation=1.0)),
+                   model)
     for k in range(8):
         result = video(IMAGE, None, k / 30.0)
         assert result.object_status == 'ok'
@@ -125,7 +126,7 @@ def test_the_fused_object_is_closer_to_the_sphere_than_each_frame():
 def test_a_time_jump_starts_new_tracks_and_fusion():
     rng = np.random.default_rng(6)
     frames = [[_detection('right', 0.0, rng)] for _ in range(4)]
-    video = _video(frames, model=_NoisySphere(rng))
+    video = _video(frames, VideoConfig(fusion=FusionConfig(enabled=True)), _NoisySphere(rng))
     ids = [video(IMAGE, None, stamp).hands[0].track_id for stamp in (5.0, 5.033, 0.0, 0.033)]
     assert ids == [0, 0, 1, 1]
     assert list(video.states) == [(1, 'right')] and video.states[(1, 'right')].fused.frames == 2
