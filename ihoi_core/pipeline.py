@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ihoi_core.depth import DepthImage, align_depth, depth_from_raw
+from ihoi_core.depth_fit import DepthFitConfig, place_with_depth
 from ihoi_core.geometry import transform_points
 from ihoi_core.hand_fit import (HandFit, HandFitConfig, fit_hand, posed_keypoints,
                                 reprojection_error)
@@ -34,6 +36,7 @@ class PipelineConfig:
     fit: HandFitConfig = field(default_factory=HandFitConfig)
     refine: bool = False  # test-time refinement of the chosen hand against the object (refine.py)
     refinement: RefineConfig = field(default_factory=RefineConfig)
+    depth_fit: DepthFitConfig = field(default_factory=DepthFitConfig)  # with a depth image
 
     def __post_init__(self):
         if self.hand not in HAND_CHOICES:
@@ -81,19 +84,24 @@ class Pipeline:
         if config.refine and object_model is not None:
             warm_up_refinement(self.mesh)
 
-    def __call__(self, image_rgb: np.ndarray,
-                 intrinsics: CameraIntrinsics | None = None) -> PipelineResult:
+    def __call__(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics | None = None,
+                 depth: DepthImage | np.ndarray | None = None) -> PipelineResult:
+        """depth: an aligned depth image (DepthImage, or a raw uint16 mm / float m array);
+        a refused one (its kind in result.depth_status) leaves the frame RGB-only."""
         image_rgb = validate_image(image_rgb, self.config.max_image_pixels)
         h, w = image_rgb.shape[:2]
         intrinsics = self._intrinsics_for(intrinsics, w, h)
+        depth_m, depth_status, depth_problem = _aligned_depth(depth, w, h)
         timings = {}
         start = time.perf_counter()
         detections = self.detector.detect(image_rgb)
         timings['detect'] = _ms_since(start)
         start = time.perf_counter()
-        hands = [self._fit(det, intrinsics) for det in detections]
+        hands = [self._fit(det, intrinsics, depth_m) for det in detections]
         timings['fit'] = _ms_since(start)
-        result = PipelineResult(intrinsics, hands, timings_ms=timings)
+        result = PipelineResult(intrinsics, hands, timings_ms=timings, depth_status=depth_status)
+        if depth_problem:
+            result.problems.append(depth_problem)
         chosen = choose_hand(hands, self.config.hand)
         if chosen is not None:
             others = other_hands(hands, chosen) if self.config.hand == 'all' else []
@@ -165,9 +173,11 @@ class Pipeline:
         c_keypoints = posed_keypoints(out.articulation, hand.scale, out.c_T_w, left)
         fit = HandFit(out.articulation, hand.scale, out.c_T_w, c_keypoints,
                       reprojection_error(intrinsics, c_keypoints, hand.keypoints_2d))
-        return self._hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit)
+        return self._hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit,
+                                 hand.depth_used)
 
-    def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics) -> HandResult:
+    def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics,
+             depth_m: np.ndarray | None = None) -> HandResult:
         fit = fit_hand(det.keypoints_2d, det.world_keypoints, det.handedness, intrinsics,
                        self.config.fit)
         if det.score < self.config.handedness_check_below:
@@ -177,10 +187,14 @@ class Pipeline:
             if other_fit.reprojection_error_px < fit.reprojection_error_px:
                 det = HandDetection(det.keypoints_2d, det.world_keypoints, other, 1.0 - det.score)
                 fit = other_fit
-        return self._hand_result(det.handedness, det.score, det.keypoints_2d, fit)
+        depth_used = False
+        if depth_m is not None:
+            placement = place_with_depth(fit, depth_m, det.keypoints_2d, self.config.depth_fit)
+            fit, depth_used = placement.fit, placement.used
+        return self._hand_result(det.handedness, det.score, det.keypoints_2d, fit, depth_used)
 
     def _hand_result(self, handedness: str, score: float, keypoints_2d: np.ndarray,
-                     fit: HandFit) -> HandResult:
+                     fit: HandFit, depth_used: bool = False) -> HandResult:
         """The HandResult of a fit: the posed mesh in the camera frame, mirrored for a left hand."""
         w_vertices = self.mesh.pose_np(fit.articulation, fit.scale)
         faces = self.mesh.faces
@@ -191,10 +205,22 @@ class Pipeline:
         c_vertices = transform_points(fit.c_T_w, w_vertices).astype(np.float32)
         return HandResult(handedness, score, fit.articulation, fit.scale, fit.c_T_w,
                           keypoints_2d, fit.c_keypoints, fit.reprojection_error_px,
-                          c_vertices, faces)
+                          c_vertices, faces, depth_used)
 
     def close(self) -> None:
         self.detector.close()
+
+
+def _aligned_depth(depth: DepthImage | np.ndarray | None, width: int, height: int
+                   ) -> tuple[np.ndarray | None, str, str]:
+    """(depth metres at the image size or None, depth_status, problem message or '')."""
+    if depth is None:
+        return None, 'none', ''
+    try:
+        image = depth if isinstance(depth, DepthImage) else depth_from_raw(depth)
+        return align_depth(image, width, height).depth_m, 'ok', ''
+    except InputError as error:
+        return None, error.kind, f'depth refused, frame runs RGB-only: {error}'
 
 
 def _ms_since(start: float) -> float:

@@ -111,6 +111,7 @@ class HandResult:
     reprojection_error_px: float  # mean distance between projected fitted and detected keypoints
     c_mesh_vertices: np.ndarray  # (V, 3) posed hand surface, camera frame, metres
     mesh_faces: np.ndarray  # (F, 3) int32 triangle indices, outward normals
+    depth_used: bool = False  # the aligned depth image placed this hand (depth_fit.py)
 
     @property
     def box_size_px(self) -> float:
@@ -148,6 +149,9 @@ class PipelineResult:
     objects: list[HandObject] = field(default_factory=list)  # chosen hand first
     timings_ms: dict[str, float] = field(default_factory=dict)  # per stage, wall clock
     problems: list[str] = field(default_factory=list)  # what failed for one hand (to log)
+    # 'none' (no depth given), 'ok', or the InputError kind of a depth image that was refused
+    # (the frame then ran RGB-only; the message is in problems)
+    depth_status: str = 'none'
 
     @property
     def hand(self) -> HandResult | None:
