@@ -105,8 +105,10 @@ class Pipeline:
         chosen = choose_hand(hands, self.config.hand)
         if chosen is not None:
             others = other_hands(hands, chosen) if self.config.hand == 'all' else []
-            result.objects = [self._object_or_failure(image_rgb, intrinsics, hand, result, timings)
-                              for hand in [chosen, *others]]
+            # the object models that take depth get it; RGB-only calls stay as they were
+            depth_kw = {} if depth_m is None else {'depth_m': depth_m}
+            result.objects = [self._object_or_failure(image_rgb, intrinsics, hand, result, timings,
+                                                      depth_kw) for hand in [chosen, *others]]
         timings['total'] = sum(timings.values())
         return result
 
@@ -121,20 +123,21 @@ class Pipeline:
 
     def _object_or_failure(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
                            hand: HandResult, result: PipelineResult,
-                           timings: dict[str, float]) -> HandObject:
+                           timings: dict[str, float], depth_kw: dict) -> HandObject:
         """_object_for, but a failure costs this hand's object only (noted in result.problems),
         not the frame's other results."""
         if self.object_model is None:  # hands only: each hand still gets its entry
             return HandObject(hand, None, 'no object model')
         try:
-            return self._object_for(image_rgb, intrinsics, hand, result, timings)
+            return self._object_for(image_rgb, intrinsics, hand, result, timings, depth_kw)
         except Exception as error:  # noqa: BLE001 (the hands and other objects stay good)
             result.problems.append(f'{hand.handedness} hand: object stage failed: '
                                    f'{type(error).__name__}: {error}')
             return HandObject(hand, None, 'object stage failed')
 
     def _object_for(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics, hand: HandResult,
-                    result: PipelineResult, timings: dict[str, float]) -> HandObject:
+                    result: PipelineResult, timings: dict[str, float],
+                    depth_kw: dict) -> HandObject:
         """Reconstruct `hand`'s object (and refine the hand against it when configured).
 
         A refined hand replaces `hand` in `result.hands`; stage times add up over the hands. A
@@ -142,10 +145,11 @@ class Pipeline:
         """
         start = time.perf_counter()
         if not self.config.refine:
-            mesh, status = self.object_model.reconstruct(image_rgb, intrinsics, hand)
+            mesh, status = self.object_model.reconstruct(image_rgb, intrinsics, hand, **depth_kw)
             _add_ms(timings, 'object', start)
             return HandObject(hand, mesh, status)
-        mesh, status, sdf_fn = self.object_model.reconstruct_with_field(image_rgb, intrinsics, hand)
+        mesh, status, sdf_fn = self.object_model.reconstruct_with_field(
+            image_rgb, intrinsics, hand, **depth_kw)
         _add_ms(timings, 'object', start)
         if sdf_fn is None:
             return HandObject(hand, mesh, status)
@@ -155,7 +159,7 @@ class Pipeline:
             # As the paper: the SDF was fixed while refining; recompute it once (near the first
             # surface only, which is what a refined hand can move).
             new_mesh, new_status, _ = self.object_model.reconstruct_with_field(
-                image_rgb, intrinsics, refined, previous=sdf_fn)
+                image_rgb, intrinsics, refined, previous=sdf_fn, **depth_kw)
         except Exception as error:  # noqa: BLE001 (the first object is still good)
             result.problems.append(f'{hand.handedness} hand: refinement failed, unrefined hand '
                                    f'kept: {type(error).__name__}: {error}')

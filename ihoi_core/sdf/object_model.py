@@ -18,6 +18,7 @@ from ihoi_core.sdf import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.crop import project
+from ihoi_core.sdf.depth_fusion import fuse_depth_into_grid
 from ihoi_core.sdf.hand_view import (MIRROR_WRIST, Pose, hand_crop, model_keypoints_c,
                                      right_hand_pose, right_hand_view)
 from ihoi_core.sdf.meshing import keep_components_near, mesh_from_grid, sparse_grid, update_grid
@@ -99,13 +100,17 @@ class SDFObjectModel:
         return sdf_fn
 
     def reconstruct(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
-                    hand: HandResult) -> tuple[ObjectMesh | None, str]:
-        """The object mesh in the camera frame (metres), or None and the reason."""
-        mesh, status, _ = self.reconstruct_with_field(image_rgb, intrinsics, hand)
+                    hand: HandResult, depth_m: np.ndarray | None = None
+                    ) -> tuple[ObjectMesh | None, str]:
+        """The object mesh in the camera frame (metres), or None and the reason. depth_m:
+        an aligned depth image (H, W) metres, 0 = no reading, fused into the field."""
+        mesh, status, _ = self.reconstruct_with_field(image_rgb, intrinsics, hand,
+                                                      depth_m=depth_m)
         return mesh, status
 
     def reconstruct_with_field(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
-                               hand: HandResult, previous: 'FixedField | None' = None):
+                               hand: HandResult, previous: 'FixedField | None' = None,
+                               depth_m: np.ndarray | None = None):
         """Like reconstruct, plus the predicted field as a FixedField: a torch callable (N, 3)
         camera-frame metres -> (N,) metres, differentiable in the points (trilinear on the
         meshing grid), for test-time refinement. None when there is no mesh.
@@ -134,6 +139,10 @@ class SDFObjectModel:
             if not (grid < 0).any() and cfg.fallback_band_factor != cfg.band_factor:
                 grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution,
                                       cfg.levels, cfg.fallback_band_factor, cfg.max_points)
+        c_T_w = np.asarray(hand.c_T_w, np.float64)
+        if depth_m is not None:  # the observed surface onto the mesh (depth_fusion.py)
+            grid = fuse_depth_into_grid(grid, c_T_w, encoded.mirrored, depth_m, intrinsics,
+                                        hand.c_mesh_vertices)
         mesh, status = mesh_from_grid(grid)
         if mesh is None:
             return None, status, None
@@ -142,7 +151,6 @@ class SDFObjectModel:
         if encoded.mirrored:
             w_verts = w_verts @ MIRROR_WRIST
             faces = faces[:, ::-1]
-        c_T_w = np.asarray(hand.c_T_w, np.float64)
         c_verts = w_verts @ c_T_w[:3, :3].T + c_T_w[:3, 3]
         if not np.isfinite(c_verts).all():
             return None, 'non-finite mesh vertices (bad hand transform?)', None

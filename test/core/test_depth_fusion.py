@@ -1,0 +1,66 @@
+"""Test-time depth fusion: the observed surface ends up on the mesh, the unseen side stays."""
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
+from ihoi_core.sdf.depth_fusion import fuse_depth_into_grid
+from ihoi_core.sdf.meshing import grid_axis, marching_cubes
+from ihoi_core.types import CameraIntrinsics
+
+INTR = CameraIntrinsics(600.0, 600.0, 320.0, 240.0, 640, 480)
+C_T_W = np.eye(4)
+C_T_W[2, 3] = 0.5
+C_CENTRE = NORM_CENTER_W + C_T_W[:3, 3]  # a ball at the middle of the hand's box
+RADIUS = 0.04
+
+
+def _sphere_grid(c_centre):
+    axis = grid_axis(65).astype(np.float64)
+    n = np.stack(np.meshgrid(axis, axis, axis, indexing='ij'), -1)
+    c = n * NORM_HALF_SIZE_M + NORM_CENTER_W + C_T_W[:3, 3]
+    return ((np.linalg.norm(c - c_centre, axis=-1) - RADIUS) / NORM_HALF_SIZE_M).astype(np.float32)
+
+
+def _sphere_depth():
+    """Depth image of the true ball (ray casting), 0 where the rays miss it."""
+    v, u = np.mgrid[0:INTR.height, 0:INTR.width]
+    rays = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones(u.shape)], -1)
+    a = (rays ** 2).sum(-1)
+    b = -2.0 * rays @ C_CENTRE
+    c = C_CENTRE @ C_CENTRE - RADIUS ** 2
+    disc = b * b - 4 * a * c
+    t = np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), 0.0)
+    return t.astype(np.float32)  # z of the ray (rays have z = 1)
+
+
+def _distances(grid, c_points):
+    verts, _ = marching_cubes(grid)
+    c_verts = verts * NORM_HALF_SIZE_M + NORM_CENTER_W + C_T_W[:3, 3]
+    return cKDTree(c_verts).query(c_points)[0]
+
+
+def test_fusion_puts_the_observed_surface_on_the_mesh():
+    depth = _sphere_depth()
+    v, u = np.nonzero(depth)
+    z = depth[v, u]
+    observed = np.stack([(u - INTR.cx) * z / INTR.fx, (v - INTR.cy) * z / INTR.fy, z], 1)
+    predicted = _sphere_grid(C_CENTRE + [0.0, 0.0, 0.02])  # the network's ball 2 cm too far
+    far_hand = np.array([[1.0, 1.0, 1.0]])  # no hand near: every reading is the object's
+    fused = fuse_depth_into_grid(predicted, C_T_W, False, depth, INTR, far_hand)
+    before, after = _distances(predicted, observed), _distances(fused, observed)
+    assert np.median(before) > 0.01
+    assert np.median(after) < 0.002 and np.mean(after < 0.005) > 0.95
+    # the far side of the predicted ball stays the network's
+    back = C_CENTRE + [0.0, 0.0, 0.02 + RADIUS]
+    assert _distances(fused, back[None])[0] < 0.003
+
+
+def test_readings_explained_by_the_hand_leave_the_prediction_alone():
+    depth = _sphere_depth()
+    predicted = _sphere_grid(C_CENTRE + [0.0, 0.0, 0.02])
+    v, u = np.nonzero(depth)
+    z = depth[v, u]
+    hand = np.stack([(u - INTR.cx) * z / INTR.fx, (v - INTR.cy) * z / INTR.fy, z], 1)
+    fused = fuse_depth_into_grid(predicted, C_T_W, False, depth, INTR, hand)
+    # only the free space in front of the 'hand' is carved: the ball behind it is unchanged
+    np.testing.assert_array_equal(fused[predicted < 0] < 0, True)
