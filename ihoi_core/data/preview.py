@@ -3,7 +3,9 @@
 Each tile pair: the rendered image with the hand mask outlined in green, the object mask in
 magenta and the true keypoints; beside it the same grasp from a second viewpoint (the camera
 turned 90 degrees about the hand): the posed hand mesh, shaded, and the sample's object surface
-points, depth-tested against the hand, so that contacts and penetrations can be judged.
+points, depth-tested against the hand, so that contacts and penetrations can be judged; then
+the stored depth and what the RGB-D sensor model (depth_sensor.py) reads of it, colour-mapped
+over a shared range (black: no reading).
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ihoi_core.data.depth_sensor import simulate_depth
 from ihoi_core.data.format import GraspSample, read_shard
 from ihoi_core.data.hand_geometry import hand_geometry
 from ihoi_core.data.render import Lighting, SceneMesh, render, solid
@@ -71,7 +74,23 @@ def second_view(sample: GraspSample, size: int) -> np.ndarray:
     return img
 
 
-def contact_sheet(folder: Path, count: int = 24, columns: int = 4, seed: int = 0) -> np.ndarray:
+def depth_tiles(sample: GraspSample, seed: int = 0) -> np.ndarray:
+    """The clean depth and the sensor model's reading of it, side by side (BGR), colour-mapped
+    over the depth range of the sample's readings; black where there is no reading."""
+    clean = np.asarray(sample.depth, np.float32)
+    sensed = simulate_depth(clean, np.random.default_rng(seed))
+    valid = clean[clean > 0]
+    lo, hi = (float(valid.min()), float(valid.max())) if len(valid) else (0.0, 1.0)
+    tiles = []
+    for depth in (clean, sensed):
+        scaled = np.clip((depth - lo) / max(hi - lo, 1e-6), 0, 1)
+        tile = cv2.applyColorMap((255 * (1 - scaled)).astype(np.uint8), cv2.COLORMAP_TURBO)
+        tile[depth <= 0] = 0
+        tiles.append(tile)
+    return np.concatenate(tiles, 1)
+
+
+def contact_sheet(folder: Path, count: int = 24, columns: int = 2, seed: int = 0) -> np.ndarray:
     """Up to `count` random samples of the dataset in `folder`, as one BGR image."""
     shards = sorted(Path(folder).glob('shard_*.npz'))
     if not shards:
@@ -91,7 +110,7 @@ def contact_sheet(folder: Path, count: int = 24, columns: int = 4, seed: int = 0
     for s in samples:
         img = annotated(s)
         h = img.shape[0]
-        pair = np.concatenate([img, second_view(s, h)], 1)
+        pair = np.concatenate([img, second_view(s, h), depth_tiles(s, seed)], 1)
         label = f'{s.family} {s.grasp_type}' + (' MP' if bool(s.mp_detected) else '')
         cv2.putText(pair, label, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1,
                     cv2.LINE_AA)
