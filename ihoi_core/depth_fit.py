@@ -1,16 +1,21 @@
 """Metric hand placement from an aligned depth image, on top of the RGB keypoint fit.
 
-The keypoint fit (hand_fit.py) leaves one ambiguity: scaling the whole posed hand about the
-camera centre by k (scale k s, translation k t) keeps every projection, so the 2D keypoints
-cannot tell a small near hand from a large far one. The depth fixes k:
+The keypoint fit (hand_fit.py) cannot tell a small near hand from a large far one, and
+MediaPipe's metric keypoints tell the size only to some 10-20%. The depth at the palm's
+keypoints (wrist, thumb base and the four knuckles: rigid, and seldom bent away from the
+camera) fixes the hand's translation and scale, and corrects its rotation:
 1. Each keypoint's reading is the median of the valid depths in a small window around its
    pixel (holes and single flying pixels drop out).
-2. The model predicts what the camera sees there: the skin in front of the joint, at the
-   keypoint's depth minus the finger's radius (measured on the hand mesh at rest), all times k.
-3. k is the median of the per-keypoint ratios observed / predicted, then the least-squares k of
-   the inliers (readings within `inlier_m` of the model's depth ordering), iterated: keypoints
-   hidden behind the object, on another surface or on the background are outliers.
-The articulation stays the keypoint fit's; the reprojection error does not change.
+2. The camera sees the skin in front of the joint: the joint lies the finger's radius (measured
+   on the hand mesh at rest, times the hand's scale) behind the reading, on the pixel's ray.
+3. Robust start: the scale k about the camera centre (which keeps every projection) that is
+   the median of the ratios observed / predicted over all keypoints; palm readings farther than `inlier_m` from the
+   scaled model are outliers (a keypoint hidden by the object, on the background, a hole).
+4. A similarity (rotation, translation, scale; Umeyama) takes the model's palm keypoints onto
+   the back-projected inliers, iterated with the inliers and the radii at the new scale. With
+   fewer than `min_inliers` palm keypoints seen, the least-squares k of the agreeing keypoints
+   (any of the 21) alone.
+The articulation stays the keypoint fit's.
 """
 from __future__ import annotations
 
@@ -19,8 +24,12 @@ from functools import lru_cache
 
 import numpy as np
 
-from ihoi_core.hand_fit import HandFit
+from ihoi_core.hand_fit import HandFit, reprojection_error
 from ihoi_core.hand_model import forward_kinematics_np
+from ihoi_core.types import CameraIntrinsics
+
+
+PALM = (0, 1, 5, 9, 13, 17)  # wrist, thumb CMC, the four knuckles (MediaPipe order)
 
 
 @dataclass(frozen=True)
@@ -28,10 +37,10 @@ class DepthFitConfig:
     """Settings of the depth placement."""
 
     window_px: int = 5  # side of the window whose median valid depth is a keypoint's reading
-    inlier_m: float = 0.012  # readings farther than this from the model's are outliers
-    min_inliers: int = 6  # fewer inlier keypoints: keep the RGB fit
-    iterations: int = 3  # inlier / least-squares rounds
-    max_change: float = 0.5  # keep the RGB fit if depth moves the hand by more than this share
+    inlier_m: float = 0.025  # readings farther than this from the model's are outliers
+    min_inliers: int = 3  # fewer palm keypoints agreeing: keep the RGB fit
+    iterations: int = 4  # inlier / similarity rounds
+    max_change: float = 0.5  # keep the RGB fit if depth changes the hand's size by more
 
 
 @dataclass
@@ -40,8 +49,8 @@ class DepthPlacement:
 
     fit: HandFit  # the placed fit (the input fit if depth was not used)
     used: bool
-    factor: float  # k, the scale of the hand about the camera centre (1 if not used)
-    inliers: int  # keypoints that agreed with the model
+    factor: float  # the hand's new scale over the RGB fit's (1 if not used)
+    inliers: int  # palm keypoints that agreed with the model
     note: str  # why depth was not used, or ''
 
 
@@ -72,36 +81,72 @@ def keypoint_readings(depth_m: np.ndarray, uv: np.ndarray, window_px: int) -> np
     return out
 
 
-def robust_factor(predicted: np.ndarray, observed: np.ndarray, config: DepthFitConfig
-                  ) -> tuple[float, np.ndarray] | None:
-    """k minimizing |observed - k predicted| over the inliers, and the inlier mask; None when
-    too few readings agree. predicted, observed: (N,) metres (observed NaN = no reading)."""
-    ok = np.isfinite(observed) & (predicted > 0)
-    if ok.sum() < config.min_inliers:
-        return None
-    k = float(np.median(observed[ok] / predicted[ok]))
-    inliers = ok
-    for _ in range(config.iterations):
-        inliers = ok & (np.abs(observed - k * predicted) < config.inlier_m)
-        if inliers.sum() < config.min_inliers:
-            return None
-        p, o = predicted[inliers], observed[inliers]
-        k = float(p @ o / (p @ p))
-    return k, inliers
+def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(s, R, t) minimizing |s R src + t - dst| over the points (N, 3) (Umeyama)."""
+    src_c, dst_c = src.mean(0), dst.mean(0)
+    a, b = src - src_c, dst - dst_c
+    u, sigma, vt = np.linalg.svd(b.T @ a)
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    R = u @ d @ vt
+    s = float(np.trace(np.diag(sigma) @ d) / (a * a).sum())
+    return s, R, dst_c - s * R @ src_c
 
 
 def place_with_depth(fit: HandFit, depth_m: np.ndarray, keypoints_2d: np.ndarray,
+                     intrinsics: CameraIntrinsics,
                      config: DepthFitConfig = DepthFitConfig()) -> DepthPlacement:
-    """The fit scaled about the camera centre so that its skin meets the depth readings at the
-    detected keypoints (21, 2) pixels; depth_m: (H, W) metres, 0 = no reading."""
-    observed = keypoint_readings(depth_m, np.asarray(keypoints_2d, np.float64), config.window_px)
-    predicted = fit.c_keypoints[:, 2] - fit.scale * skin_radii()
-    solved = robust_factor(predicted, observed, config)
-    if solved is None:
-        valid = int(np.isfinite(observed).sum())
-        return DepthPlacement(fit, False, 1.0, 0, f'{valid} of 21 keypoints have a depth '
-                              'reading that agrees with the hand')
-    k, inliers = solved
+    """The fit moved and scaled so that its palm meets the depth readings at the detected
+    keypoints (21, 2) pixels; depth_m: (H, W) metres, 0 = no reading."""
+    uv = np.asarray(keypoints_2d, np.float64)
+    observed = keypoint_readings(depth_m, uv, config.window_px)
+    palm = np.zeros(21, bool)
+    palm[list(PALM)] = True
+    ok = palm & np.isfinite(observed)
+    radii = skin_radii()
+    predicted = fit.c_keypoints[:, 2] - fit.scale * radii
+    if ok.sum() < config.min_inliers or not (predicted[ok] > 0).all():
+        return DepthPlacement(fit, False, 1.0, 0, f'{int(ok.sum())} of {len(PALM)} palm '
+                              'keypoints have a depth reading')
+    seen = np.isfinite(observed) & (predicted > 0)  # all keypoints: a robust start
+    k = float(np.median(observed[seen] / predicted[seen]))
+    inliers = ok & (np.abs(observed - k * predicted) < config.inlier_m)
+    rays = np.stack([(uv[:, 0] - intrinsics.cx) / intrinsics.fx,
+                     (uv[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(len(uv))], 1)
+    scale, c_R, c_t = k, np.eye(3), np.zeros(3)  # the similarity taking the fit's hand on
+    for _ in range(config.iterations):
+        if inliers.sum() < config.min_inliers:  # the palm is hidden: the scale k alone
+            return _scaled_about_camera(fit, predicted, observed, seen, k, intrinsics, uv,
+                                        config)
+        c_observed = rays * (observed + fit.scale * scale * radii)[:, None]  # joints
+        scale, c_R, c_t = similarity(fit.c_keypoints[inliers], c_observed[inliers])
+        c_moved = scale * fit.c_keypoints @ c_R.T + c_t
+        inliers = ok & (np.linalg.norm(np.nan_to_num(c_observed) - c_moved, axis=1)
+                        < config.inlier_m)
+    if not abs(scale - 1.0) <= config.max_change:
+        return DepthPlacement(fit, False, 1.0, int(inliers.sum()),
+                              f'depth would scale the hand by {scale:.2f}')
+    c_T_w = np.eye(4)
+    c_T_w[:3, :3] = c_R @ fit.c_T_w[:3, :3]
+    c_T_w[:3, 3] = scale * c_R @ fit.c_T_w[:3, 3] + c_t
+    c_keypoints = scale * fit.c_keypoints @ c_R.T + c_t
+    placed = HandFit(fit.articulation, fit.scale * scale, c_T_w, c_keypoints,
+                     reprojection_error(intrinsics, c_keypoints, uv))
+    return DepthPlacement(placed, True, scale, int(inliers.sum()), '')
+
+
+def _scaled_about_camera(fit: HandFit, predicted: np.ndarray, observed: np.ndarray,
+                         seen: np.ndarray, k: float, intrinsics: CameraIntrinsics,
+                         uv: np.ndarray, config: DepthFitConfig) -> DepthPlacement:
+    """The fit scaled about the camera centre by the least-squares k of the keypoints (any of
+    the 21) that agree with it: the placement when too few palm keypoints are seen."""
+    inliers = seen
+    for _ in range(config.iterations):
+        inliers = seen & (np.abs(observed - k * predicted) < config.inlier_m)
+        if inliers.sum() < 2 * config.min_inliers:
+            return DepthPlacement(fit, False, 1.0, int(inliers.sum()),
+                                  f'{int(inliers.sum())} keypoints agree with the hand')
+        p, o = predicted[inliers], observed[inliers]
+        k = float(p @ o / (p @ p))
     if not abs(k - 1.0) <= config.max_change:
         return DepthPlacement(fit, False, 1.0, int(inliers.sum()),
                               f'depth would scale the hand by {k:.2f}')

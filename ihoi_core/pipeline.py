@@ -193,7 +193,8 @@ class Pipeline:
                 fit = other_fit
         depth_used = False
         if depth_m is not None:
-            placement = place_with_depth(fit, depth_m, det.keypoints_2d, self.config.depth_fit)
+            placement = place_with_depth(fit, depth_m, det.keypoints_2d, intrinsics,
+                                         self.config.depth_fit)
             fit, depth_used = placement.fit, placement.used
         return self._hand_result(det.handedness, det.score, det.keypoints_2d, fit, depth_used)
 

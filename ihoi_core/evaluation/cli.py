@@ -59,6 +59,9 @@ def register(subparsers) -> None:
     c.add_argument('--seed', type=int, default=0)
     c.set_defaults(func=_eval_ceiling)
 
+    from ihoi_core.evaluation.rgbd import register as register_rgbd
+    register_rgbd(subparsers)
+
 
 def _add_report_arguments(parser) -> None:
     """DATA, --split and -o of the one-split reports (eval-refine, eval-refine-truth,

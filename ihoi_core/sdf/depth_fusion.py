@@ -7,8 +7,9 @@ the observed surface):
 - |d| <= band and the reading is the object's: sdf = d (the observed surface is the zero level);
 - band < -d < 2 band behind the object's reading: a linear blend from d back to the prediction;
 - otherwise (no reading, behind the band, or behind the hand): the prediction.
-A reading is the object's when its back-projected point lies in the grid's box and farther
-than `hand_margin_m` from the fitted hand mesh (the pixels the hand does not explain). The
+A reading is the object's when its back-projected point lies in the grid's box, on the
+fingers' side of the wrist (the forearm is not in the hand mesh) and farther than
+`hand_margin_m` from the fitted hand mesh (the pixels the hand does not explain). The
 unseen side stays the network's. Readings of other surfaces inside the box (a table top)
 count as object too: a known limitation.
 """
@@ -32,18 +33,19 @@ class DepthFusionConfig:
 
     band_m: float = 0.01  # truncation band around the observed surface (a few sensor sigmas)
     hand_margin_m: float = 0.01  # readings this near the fitted hand mesh are the hand's
+    arm_plane_m: float = 0.0  # readings at wrist-frame x below this are the forearm's
 
 
 def object_readings(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
-                    c_hand_vertices: np.ndarray, in_box, config: DepthFusionConfig
+                    c_hand_vertices: np.ndarray, candidate, config: DepthFusionConfig
                     ) -> np.ndarray:
-    """(H, W) bool: readings that the hand mesh does not explain, inside the box (in_box:
-    callable (N, 3) camera points -> (N,) bool)."""
+    """(H, W) bool: readings that the hand mesh does not explain among the candidates
+    (candidate: callable (N, 3) camera points -> (N,) bool)."""
     v, u = np.nonzero(depth_m > 0)
     z = depth_m[v, u].astype(np.float64)
     c_points = np.stack([(u - intrinsics.cx) * z / intrinsics.fx,
                          (v - intrinsics.cy) * z / intrinsics.fy, z], 1)
-    keep = in_box(c_points)
+    keep = candidate(c_points)
     if keep.any():
         far, _ = cKDTree(c_hand_vertices).query(c_points[keep], distance_upper_bound=np.inf)
         keep[np.flatnonzero(keep)] = far > config.hand_margin_m
@@ -96,13 +98,14 @@ def fuse_depth_into_grid(grid: np.ndarray, c_T_w: np.ndarray, mirrored: bool,
     c_points = w_points @ c_T_w[:3, :3].T + c_T_w[:3, 3]
     w_T_c = np.linalg.inv(c_T_w)
 
-    def in_box(c_query: np.ndarray) -> np.ndarray:
+    def candidate(c_query: np.ndarray) -> np.ndarray:  # in the box, beyond the wrist
         w_query = c_query @ w_T_c[:3, :3].T + w_T_c[:3, 3]
         if mirrored:
             w_query = w_query @ MIRROR_WRIST
-        return (np.abs((w_query - NORM_CENTER_W) / NORM_HALF_SIZE_M) <= 1.0).all(1)
+        in_box = (np.abs((w_query - NORM_CENTER_W) / NORM_HALF_SIZE_M) <= 1.0).all(1)
+        return in_box & (w_query[:, 0] > config.arm_plane_m)
 
-    is_object = object_readings(depth_m, intrinsics, c_hand_vertices, in_box, config)
+    is_object = object_readings(depth_m, intrinsics, c_hand_vertices, candidate, config)
     fused = fuse_depth(c_points, grid.reshape(-1).astype(np.float64) * NORM_HALF_SIZE_M,
                        depth_m, is_object, intrinsics, config)
     return (fused / NORM_HALF_SIZE_M).reshape(grid.shape).astype(np.float32)

@@ -5,7 +5,7 @@ import pytest
 from ihoi_core.depth import DepthImage, align_depth, depth_from_raw, load_depth_file
 from ihoi_core.depth_fit import place_with_depth, skin_radii
 from ihoi_core.geometry import axis_angle_to_matrix_np
-from ihoi_core.hand_fit import fit_hand
+from ihoi_core.hand_fit import HandFit
 from ihoi_core.hand_model import forward_kinematics_np, sample_articulation
 from ihoi_core.types import CameraIntrinsics, InputError
 
@@ -13,15 +13,25 @@ INTR = CameraIntrinsics.default_for(640, 480)
 
 
 def _hand(seed):
-    """Exact keypoints of a random hand, and the RGB fit at the true size."""
+    """A random model hand (its exact keypoints are the detections) and the RGB fit that a
+    wrong hand size gives: the same hand scaled about the camera centre."""
     rng = np.random.default_rng(seed)
     art = sample_articulation(rng, 1)[0]
-    c_R_w = axis_angle_to_matrix_np(rng.normal(size=3))
-    c_t_w = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.06, 0.06), rng.uniform(0.4, 0.8)])
-    _, w_kp = forward_kinematics_np(art, rng.uniform(0.9, 1.1))
-    c_kp = w_kp @ c_R_w.T + c_t_w
-    uv = INTR.project(c_kp)
-    return rng, uv, c_kp - c_kp.mean(0), fit_hand(uv, c_kp - c_kp.mean(0), 'right', INTR)
+    scale = rng.uniform(0.9, 1.1)
+    c_T_w = np.eye(4)
+    c_T_w[:3, :3] = axis_angle_to_matrix_np(rng.normal(size=3))
+    c_T_w[:3, 3] = [rng.uniform(-0.08, 0.08), rng.uniform(-0.06, 0.06), rng.uniform(0.4, 0.8)]
+    _, w_kp = forward_kinematics_np(art, scale)
+    c_kp = w_kp @ c_T_w[:3, :3].T + c_T_w[:3, 3]
+    truth = HandFit(art, scale, c_T_w, c_kp, 0.0)
+    return rng, INTR.project(c_kp), truth
+
+
+def _wrong_size(truth, factor):
+    c_T_w = truth.c_T_w.copy()
+    c_T_w[:3, 3] *= factor
+    return HandFit(truth.articulation, truth.scale * factor, c_T_w, truth.c_keypoints * factor,
+                   0.0)
 
 
 def _depth_image(uv, skin_depth, half=4):
@@ -34,12 +44,12 @@ def _depth_image(uv, skin_depth, half=4):
 
 @pytest.mark.parametrize('seed', range(5))
 def test_depth_recovers_the_true_placement_exactly(seed):
-    _, uv, world, truth = _hand(seed)
+    _, uv, truth = _hand(seed)
     depth = _depth_image(uv, truth.c_keypoints[:, 2] - truth.scale * skin_radii())
-    wrong = fit_hand(uv, world * 1.25, 'right', INTR)  # MediaPipe's size 25% too large
+    wrong = _wrong_size(truth, 1.25)  # MediaPipe's size 25% too large
     assert abs(wrong.c_T_w[2, 3] - truth.c_T_w[2, 3]) > 0.05
-    placed = place_with_depth(wrong, depth, uv)
-    assert placed.used and placed.inliers >= 18  # a few patches overlap nearer ones
+    placed = place_with_depth(wrong, depth, uv, INTR)
+    assert placed.used and placed.inliers >= 4  # a patch may hide behind a nearer one
     np.testing.assert_allclose(placed.fit.c_T_w, truth.c_T_w, atol=1e-6)
     assert placed.fit.scale == pytest.approx(truth.scale, rel=1e-6)
     np.testing.assert_allclose(placed.fit.articulation, wrong.articulation)
@@ -47,7 +57,7 @@ def test_depth_recovers_the_true_placement_exactly(seed):
 
 @pytest.mark.parametrize('seed', range(5))
 def test_occluder_holes_and_flying_pixels_do_not_pull_it(seed):
-    rng, uv, world, truth = _hand(seed)
+    rng, uv, truth = _hand(seed)
     skin = truth.c_keypoints[:, 2] - truth.scale * skin_radii()
     occluded = rng.choice(21, 6, replace=False)  # 30% of the keypoints behind a nearer object
     observed = skin.copy()
@@ -57,16 +67,17 @@ def test_occluder_holes_and_flying_pixels_do_not_pull_it(seed):
     depth[holes] = 0.0
     flying = rng.random(depth.shape) < 0.05  # edge pixels between the hand and the background
     depth[flying & (depth > 0)] *= rng.uniform(1.05, 1.6, size=(flying & (depth > 0)).sum())
-    placed = place_with_depth(fit_hand(uv, world * 0.8, 'right', INTR), depth, uv)
+    placed = place_with_depth(_wrong_size(truth, 0.8), depth, uv, INTR)
     assert placed.used
-    assert placed.inliers <= 15
+    assert placed.inliers <= 21 - len(occluded)  # no occluded keypoint agrees
     assert np.linalg.norm(placed.fit.c_T_w[:3, 3] - truth.c_T_w[:3, 3]) < 1e-3
 
 
 def test_no_depth_reading_keeps_the_rgb_fit():
-    _, uv, _, fit = _hand(0)
-    placed = place_with_depth(fit, np.zeros((INTR.height, INTR.width), np.float32), uv)
-    assert not placed.used and placed.fit is fit and '0 of 21' in placed.note
+    _, uv, fit = _hand(0)
+    placed = place_with_depth(fit, np.zeros((INTR.height, INTR.width), np.float32), uv,
+                              INTR)
+    assert not placed.used and placed.fit is fit and '0 of 6' in placed.note
 
 
 def test_units_and_no_reading_conventions():

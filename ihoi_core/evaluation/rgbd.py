@@ -1,0 +1,247 @@
+"""`ihoi eval-rgbd DATA --split test -o OUT`: RGB-only against RGB-D on the same samples.
+
+Each sample's stored clean depth goes through the sensor model (data/depth_sensor.py) with a
+seed of its own; the depth then places the hand (depth_fit.py) and is fused into the object's
+field (sdf/depth_fusion.py). Conditions, each scored RGB-only ('rgb') and with depth ('rgbd'):
+- 'true': the true hand pose (its projected keypoints are the detections);
+- 'noise1': the true pose with 1x the MediaPipe-fit error (noise.py), its projected keypoints;
+- 'mediapipe': MediaPipe run on the render, the right hand nearest the truth, fit_hand.
+The robustness curve repeats 'mediapipe' with depth at 0.5x and 2x the sensor noise and at
+higher dropout rates. Per record: the wrist position error (mm), camera-frame F@5 / F@10, and
+the visible-surface score 'visible5': the share of the object's visible surface (the clean
+depth on the object mask, back-projected) within 5 mm of the predicted mesh (a recall: the
+mesh's unseen side has no observation to be precise against).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth
+from ihoi_core.data.format import read_shard
+from ihoi_core.depth_fit import place_with_depth
+from ihoi_core.evaluation.eval_data import EvalSample, hand_result, load_eval_samples
+from ihoi_core.evaluation.evaluate import _noise_model, bootstrap_mean, score_mesh
+from ihoi_core.evaluation.metrics import nearest_distances, sample_surface
+from ihoi_core.evaluation.noise import noisy_pose
+from ihoi_core.hand_fit import HandFit, fit_hand
+from ihoi_core.hand_model import forward_kinematics_np
+from ihoi_core.progress import progress_bar
+from ihoi_core.sdf.hand_view import Pose
+from ihoi_core.training.dataset import split_shards
+
+CONDITIONS = ('true', 'noise1', 'mediapipe')
+# (name, noise multiple, dropout) of the robustness curve, on the MediaPipe fits with depth
+CURVE = (('sensor0.5x', 0.5, None), ('sensor1x', 1.0, None), ('sensor2x', 2.0, None),
+         ('dropout0.1', 1.0, 0.1), ('dropout0.3', 1.0, 0.3))
+VISIBLE_POINTS = 3000
+VISIBLE_TAU_M = 0.005
+
+
+def visible_surface(depth_m: np.ndarray, object_mask: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N, 3) camera-frame points of the object's visible surface (clean depth on its mask)."""
+    v, u = np.nonzero(object_mask & (depth_m > 0))
+    z = depth_m[v, u].astype(np.float64)
+    return np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], 1)
+
+
+def as_fit(pose: Pose) -> HandFit:
+    """The HandFit of a right-hand pose (reprojection error unknown: 0)."""
+    _, w_kp = forward_kinematics_np(np.asarray(pose.articulation, np.float64), pose.scale)
+    c_kp = w_kp @ pose.c_T_w[:3, :3].T + pose.c_T_w[:3, 3]
+    return HandFit(np.asarray(pose.articulation, np.float64), float(pose.scale),
+                   np.asarray(pose.c_T_w, np.float64), c_kp, 0.0)
+
+
+def mediapipe_pose(sample: EvalSample, detector) -> tuple[Pose, np.ndarray] | None:
+    """MediaPipe's fit of the render (the right hand nearest the truth) and its 2D keypoints."""
+    truth = as_fit(sample.true_pose)
+    uv_true = sample.intrinsics.project(truth.c_keypoints)
+    detections = detector.detect(np.ascontiguousarray(sample.image))
+    if not detections:
+        return None
+    det = min(detections, key=lambda d: np.linalg.norm(d.keypoints_2d - uv_true, axis=1).mean())
+    if det.handedness != 'right':
+        return None
+    fit = fit_hand(det.keypoints_2d, det.world_keypoints, 'right', sample.intrinsics)
+    return Pose(fit.articulation.astype(np.float32), fit.scale, fit.c_T_w), det.keypoints_2d
+
+
+def score(sample: EvalSample, pose: Pose, model, depth_m: np.ndarray | None,
+          visible: np.ndarray, rng_seed: list[int]) -> dict:
+    """Wrist error, camera-frame F-scores and visible5 of one conditioning pose."""
+    hand = hand_result(pose, sample.K)
+    start = time.perf_counter()
+    mesh, status = model.reconstruct(sample.image, sample.intrinsics, hand, depth_m=depth_m)
+    ms = (time.perf_counter() - start) * 1000.0
+    rng = np.random.default_rng(rng_seed)
+    verts, faces = (mesh.c_vertices, mesh.faces) if mesh else (None, None)
+    scores = score_mesh(verts, faces, sample, hand.c_mesh_vertices, hand.mesh_faces, rng,
+                        pose.c_T_w)
+    visible5 = 0.0
+    if verts is not None and len(visible):
+        pred = sample_surface(verts, faces, 10000, rng)
+        visible5 = float(np.mean(nearest_distances(visible, pred) < VISIBLE_TAU_M))
+    wrist_mm = 1000.0 * float(np.linalg.norm(pose.c_T_w[:3, 3] - sample.true_pose.c_T_w[:3, 3]))
+    return {'wrist_mm': wrist_mm, 'f5': scores['f5'], 'f10': scores['f10'],
+            'visible5': visible5, 'has_mesh': scores['has_mesh'], 'status': status, 'ms': ms}
+
+
+def sample_records(index: int, sample: EvalSample, clean_depth: np.ndarray,
+                   object_mask: np.ndarray, model, detector, noise, seed: int,
+                   sensor: DepthSensorConfig) -> list[dict]:
+    """The records of one sample: every condition RGB-only and with depth, then the curve."""
+    visible = visible_surface(clean_depth, object_mask, sample.K)
+    if len(visible) > VISIBLE_POINTS:
+        visible = visible[np.random.default_rng([seed, index, 3]).choice(
+            len(visible), VISIBLE_POINTS, replace=False)]
+    poses = {'true': (sample.true_pose, None),
+             'noise1': (noisy_pose(sample.true_pose, noise, 1.0,
+                                   np.random.default_rng([seed, index, 1000])), None)}
+    found = mediapipe_pose(sample, detector)
+    if found is not None:
+        poses['mediapipe'] = found
+    runs = [(c, 1.0, None) for c in poses] + [
+        (f'mediapipe_{name}', scale, dropout) for name, scale, dropout in CURVE
+        if 'mediapipe' in poses and name != 'sensor1x']
+    records = []
+    for condition, noise_scale, dropout in runs:
+        base = condition.split('_')[0]
+        pose, uv = poses[base]
+        fit = as_fit(pose)
+        uv = sample.intrinsics.project(fit.c_keypoints) if uv is None else uv
+        code = sum(ord(ch) for ch in condition)
+        depth_m = simulate_depth(clean_depth, np.random.default_rng([seed, index, code]),
+                                 sensor.scaled(noise_scale, dropout))
+        placement = place_with_depth(fit, depth_m, uv, sample.intrinsics)
+        placed = Pose(pose.articulation, placement.fit.scale, placement.fit.c_T_w)
+        modes = [('rgbd', placed, depth_m)]
+        if condition in CONDITIONS:  # the RGB-only figure on the same sample
+            modes.insert(0, ('rgb', pose, None))
+        for mode, conditioning, depth in modes:
+            row = score(sample, conditioning, model, depth, visible, [seed, index, 7])
+            records.append({'sample': index, 'condition': condition, 'mode': mode,
+                            'depth_used': bool(placement.used) if mode == 'rgbd' else False,
+                            **row})
+    return records
+
+
+def load_depths(data_dir: Path, split: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(clean depth, object mask) of every sample of a split, in load_eval_samples' order."""
+    return [(s.depth.astype(np.float32), s.object_mask.astype(bool))
+            for path in split_shards(data_dir, split) for s in read_shard(path)]
+
+
+def summarize(records: list[dict], seed: int) -> dict:
+    """{condition: {mode: figures}} plus the paired RGB-D minus RGB differences."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for condition in dict.fromkeys(r['condition'] for r in records):
+        out[condition] = {}
+        for mode in ('rgb', 'rgbd'):
+            rows = [r for r in records if r['condition'] == condition and r['mode'] == mode]
+            if not rows:
+                continue
+            entry = {'count': len(rows),
+                     'wrist_mm_median': float(np.median([r['wrist_mm'] for r in rows])),
+                     'depth_used_rate': float(np.mean([r['depth_used'] for r in rows])),
+                     'no_mesh_rate': 1.0 - float(np.mean([r['has_mesh'] for r in rows])),
+                     'object_ms_median': float(np.median([r['ms'] for r in rows]))}
+            for metric in ('f5', 'f10', 'visible5'):
+                mean, lo, hi = bootstrap_mean(np.array([r[metric] for r in rows]), rng)
+                entry[metric] = {'mean': mean, 'ci95': [lo, hi]}
+            out[condition][mode] = entry
+        pairs = [(a, b) for a in records for b in records
+                 if a['sample'] == b['sample'] and a['condition'] == b['condition'] == condition
+                 and a['mode'] == 'rgb' and b['mode'] == 'rgbd']
+        if pairs:
+            for metric in ('f5', 'visible5'):
+                diff = np.array([b[metric] - a[metric] for a, b in pairs])
+                mean, lo, hi = bootstrap_mean(diff, rng)
+                out[condition][f'{metric}_rgbd_minus_rgb'] = {'mean': mean, 'ci95': [lo, hi]}
+            extra = np.array([b['ms'] - a['ms'] for a, b in pairs])
+            out[condition]['object_ms_extra_median'] = float(np.median(extra))
+    return out
+
+
+def markdown(summary: dict, header: str) -> str:
+    """The summary as a Markdown table."""
+    lines = [header, '', '| condition | mode | n | wrist mm (median) | depth used | F@5 | F@10 | '
+             'visible5 | object ms (median) |', '|---|---|---|---|---|---|---|---|---|']
+    for condition, entry in summary.items():
+        for mode in ('rgb', 'rgbd'):
+            if mode not in entry:
+                continue
+            e = entry[mode]
+            cells = [f"{e[m]['mean']:.3f} [{e[m]['ci95'][0]:.3f}, {e[m]['ci95'][1]:.3f}]"
+                     for m in ('f5', 'f10', 'visible5')]
+            lines.append(f"| {condition} | {mode} | {e['count']} | {e['wrist_mm_median']:.1f} | "
+                         f"{e['depth_used_rate']:.2f} | {' | '.join(cells)} | "
+                         f"{e['object_ms_median']:.0f} |")
+    lines += ['', 'Paired RGB-D minus RGB (same samples), mean [95% CI]:', '']
+    for condition, entry in summary.items():
+        if 'f5_rgbd_minus_rgb' in entry:
+            f5, vis = entry['f5_rgbd_minus_rgb'], entry['visible5_rgbd_minus_rgb']
+            lines.append(f"- {condition}: F@5 {f5['mean']:+.3f} [{f5['ci95'][0]:+.3f}, "
+                         f"{f5['ci95'][1]:+.3f}], visible5 {vis['mean']:+.3f} "
+                         f"[{vis['ci95'][0]:+.3f}, {vis['ci95'][1]:+.3f}], object stage "
+                         f"{entry['object_ms_extra_median']:+.0f} ms (median of the pairs)")
+    return '\n'.join(lines) + '\n'
+
+
+def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, seed: int,
+                  weights: Path | None = None, log=print) -> dict:
+    """Score the split, write rgbd.json, rgbd.md and per_sample.json; returns the summary."""
+    from ihoi_core.mediapipe_hands import DetectorConfig, MediaPipeHands
+    from ihoi_core.sdf.object_model import SDFObjectModel
+    samples = load_eval_samples(data_dir, split)
+    depths = load_depths(data_dir, split)
+    if not samples:
+        raise ValueError(f'split {split!r} of {data_dir} has no samples')
+    noise = _noise_model(samples)
+    keep = np.arange(len(samples))
+    if len(keep) > max_samples:
+        keep = np.sort(np.random.default_rng(seed).choice(len(keep), max_samples, replace=False))
+    model = SDFObjectModel(weights) if weights else SDFObjectModel()
+    detector = MediaPipeHands(DetectorConfig())
+    sensor = DepthSensorConfig()
+    records = []
+    bar = progress_bar(len(keep), 'sample')
+    for i in keep:
+        records += sample_records(int(i), samples[i], *depths[i], model, detector, noise, seed,
+                                  sensor)
+        bar.update()
+    bar.close()
+    detector.close()
+    summary = summarize(records, seed)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    header = (f'# RGB-D evaluation: {data_dir} split {split}, {len(keep)} samples, seed {seed}; '
+              f'sensor {sensor}; pose noise {noise.source}')
+    (out_dir / 'rgbd.json').write_text(json.dumps({'data': str(data_dir), 'split': split,
+                                                   'samples': len(keep), 'seed': seed,
+                                                   'summary': summary}, indent=1))
+    (out_dir / 'per_sample.json').write_text(json.dumps(records))
+    (out_dir / 'rgbd.md').write_text(markdown(summary, header))
+    return summary
+
+
+def register(subparsers) -> None:
+    """Add `eval-rgbd` to the top CLI's subparsers."""
+    p = subparsers.add_parser('eval-rgbd', help='RGB-only against RGB-D (sensor model, depth '
+                              'hand placement, depth fusion) on the same samples')
+    p.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
+    p.add_argument('--split', default='test')
+    p.add_argument('-o', '--out', type=Path, required=True, help='report folder')
+    p.add_argument('--max-samples', type=int, default=200)
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--weights', type=Path, help='default: the shipped weights')
+    p.set_defaults(func=_main)
+
+
+def _main(args) -> int:
+    evaluate_rgbd(args.data, args.out, args.split, args.max_samples, args.seed, args.weights)
+    print((args.out / 'rgbd.md').read_text())
+    return 0
