@@ -11,6 +11,14 @@ ihoi_node:
     # Input CameraInfo topic; '' = <image namespace>/camera_info; 'none' = use fx, fy, cx, cy. An
     # unusable one (K zero, NaN) is ignored with a warning
     camera_info_topic: ''
+    # Aligned depth sensor_msgs/Image topic (16UC1 mm or 32FC1 m, 0/NaN = no reading), e.g. a
+    # RealSense's aligned_depth_to_color/image_raw; '' = RGB only
+    depth_topic: ''
+    # Metres per depth unit; 0 = by encoding (0.001 for 16UC1, 1 for 32FC1) (0 to 10)
+    depth_scale: 0.0
+    # Largest stamp difference between a frame and its depth image, seconds; a frame without one
+    # runs RGB-only (0 to 1)
+    depth_tolerance_s: 0.02
     # Input reliability: auto = as the image publishers (reliable if all are), reliable or
     # best_effort (one of auto, reliable, best_effort)
     qos: 'auto'

@@ -112,6 +112,15 @@ class NodeSettings:
     camera_info_topic: str = parameter(
         '', "Input CameraInfo topic; '' = <image namespace>/camera_info; 'none' = use fx, fy, "
         'cx, cy. An unusable one (K zero, NaN) is ignored with a warning')
+    depth_topic: str = parameter(
+        '', "Aligned depth sensor_msgs/Image topic (16UC1 mm or 32FC1 m, 0/NaN = no reading), "
+        "e.g. a RealSense's aligned_depth_to_color/image_raw; '' = RGB only")
+    depth_scale: float = parameter(
+        0.0, 'Metres per depth unit; 0 = by encoding (0.001 for 16UC1, 1 for 32FC1)',
+        range=(0.0, 10.0))
+    depth_tolerance_s: float = parameter(
+        0.02, 'Largest stamp difference between a frame and its depth image, seconds; a frame '
+        'without one runs RGB-only', range=(0.0, 1.0))
     qos: str = parameter(
         'auto', 'Input reliability: auto = as the image publishers (reliable if all are), '
         'reliable or best_effort', choices=QOS_CHOICES)

@@ -30,6 +30,7 @@ from ihoi_core.settings import build_pipeline
 from ihoi_core.types import CameraIntrinsics, InputError
 from ihoi_ros.bag_play import message_class
 from ihoi_ros.compressed_image import compressed_image_to_rgb
+from ihoi_ros.depth_pairing import DepthPairer
 from ihoi_ros.image_conversion import camera_info_to_intrinsics, image_to_rgb
 from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETER_SPECS, PARAMETERS, NodeSettings,
                                 ParameterSpec, camera_info_topic_for, parameter_problem)
@@ -102,6 +103,11 @@ class IhoiNode(Node):
                                else qos_profile_sensor_data)  # best-effort takes any publisher
             self.create_subscription(CameraInfo, self.camera_info_topic, self._on_camera_info,
                                      camera_info_qos)
+        self._depth = None  # RGB only
+        if self.settings.depth_topic:  # depth_pairing.py: nearest stamp within the tolerance
+            self._depth = DepthPairer(self.settings.depth_tolerance_s, self.settings.depth_scale)
+            self.create_subscription(Image, self.settings.depth_topic, self._depth.add,
+                                     qos_profile_sensor_data)
         self.create_timer(self.settings.diagnostics_period_s, self._report)
         self._worker = threading.Thread(target=self._work, name='ihoi_worker', daemon=True)
         self._worker.start()
@@ -179,11 +185,15 @@ class IhoiNode(Node):
             image_rgb = to_rgb(msg, settings.max_image_pixels)
             intrinsics = self._intrinsics(settings, image_rgb.shape[1], image_rgb.shape[0])
             timings_ms['convert'] = (time.perf_counter() - start_s) * 1e3
-            result = self.pipeline(image_rgb, intrinsics)
+            depth = self._depth_for(msg.header)
+            result = (self.pipeline(image_rgb, intrinsics) if depth is None
+                      else self.pipeline(image_rgb, intrinsics, depth=depth))
         except InputError as error:
             self.stats.count('bad')
             self._warn(f'frame skipped: {error}', error.kind)
             return
+        if getattr(result, 'depth_status', 'none') not in ('none', 'ok'):
+            self.stats.count('depth_fallback')  # refused by the pipeline (e.g. its size)
         publish_start_s = time.perf_counter()
         overlay = None
         debug_image_pub = self._publishers_by_topic['debug_image']
@@ -202,6 +212,18 @@ class IhoiNode(Node):
         self.stats.count('processed')
         self.stats.count('with_hand', int(messages.joint_state is not None))
         self.stats.count('objects', messages.object_meshes)
+
+    def _depth_for(self, header):
+        """The frame's depth image, or None (RGB only; a missing or unusable one is counted
+        as depth_fallback on /diagnostics and warned about per cause)."""
+        if self._depth is None:
+            return None
+        try:
+            return self._depth.depth_for(header)
+        except InputError as error:
+            self.stats.count('depth_fallback')
+            self._warn(f'frame runs RGB-only: {error}', error.kind)
+            return None
 
     def _publish(self, messages: ResultMessages) -> None:
         for topic in OUTPUT_TOPICS:

@@ -1,0 +1,69 @@
+"""Pairing depth with colour frames by stamp, and depth Image conversion."""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ihoi_core.types import InputError
+from ihoi_ros.depth_pairing import DepthPairer, depth_image_to_array
+
+
+def _header(ns):
+    return SimpleNamespace(stamp=SimpleNamespace(sec=ns // 1_000_000_000,
+                                                 nanosec=ns % 1_000_000_000))
+
+
+def _depth_msg(ns, array, encoding='16UC1', pad=0, bigendian=False):
+    h, w = array.shape
+    data = array.astype(array.dtype.newbyteorder('>' if bigendian else '<')).tobytes()
+    rows = [data[i * w * array.itemsize:(i + 1) * w * array.itemsize] + b'\0' * pad
+            for i in range(h)]
+    return SimpleNamespace(header=_header(ns), encoding=encoding, height=h, width=w,
+                           step=w * array.itemsize + pad, is_bigendian=int(bigendian),
+                           data=b''.join(rows))
+
+
+MS = 1_000_000
+
+
+def test_nearest_stamp_within_tolerance_pairs_once():
+    pairer = DepthPairer(tolerance_s=0.02)
+    for t in (0, 33, 66):
+        pairer.add(_depth_msg(t * MS, np.full((2, 2), t + 500, np.uint16)))
+    assert pairer.take(30 * MS).header.stamp.nanosec == 33 * MS  # nearest, not latest
+    with pytest.raises(InputError) as error:  # 66 ms is 46 ms away; 0 and 33 are used up
+        pairer.take(20 * MS)
+    assert error.value.kind == 'depth stale'
+    assert pairer.take(70 * MS).header.stamp.nanosec == 66 * MS
+    with pytest.raises(InputError) as error:
+        pairer.take(100 * MS)
+    assert error.value.kind == 'depth missing'
+
+
+def test_depth_messages_convert_with_padding_and_byte_order():
+    mm = np.array([[0, 500, 1000], [1500, 2000, 65535]], np.uint16)
+    np.testing.assert_array_equal(depth_image_to_array(_depth_msg(0, mm, pad=2)), mm)
+    np.testing.assert_array_equal(depth_image_to_array(_depth_msg(0, mm, bigendian=True)), mm)
+    metres = np.array([[np.nan, 0.5, 1.0]], np.float32)
+    np.testing.assert_array_equal(depth_image_to_array(_depth_msg(0, metres, '32FC1')), metres)
+    pairer = DepthPairer(0.01, depth_scale=0.0)
+    pairer.add(_depth_msg(5 * MS, mm))
+    np.testing.assert_allclose(pairer.depth_for(_header(5 * MS)).depth_m[0], [0, 0.5, 1.0])
+    for msg, kind in ((_depth_msg(0, mm, 'rgb8'), 'depth encoding'),
+                      (SimpleNamespace(**{**vars(_depth_msg(0, mm)), 'data': b'\0' * 5}),
+                       'depth step')):
+        with pytest.raises(InputError) as error:
+            depth_image_to_array(msg)
+        assert error.value.kind == kind
+
+
+def test_all_invalid_and_millimetre_floats_are_refused():
+    pairer = DepthPairer(0.01)
+    pairer.add(_depth_msg(0, np.zeros((4, 4), np.uint16)))
+    with pytest.raises(InputError) as error:
+        pairer.depth_for(_header(0))
+    assert error.value.kind == 'depth all invalid'
+    pairer.add(_depth_msg(0, np.full((4, 4), 600.0, np.float32), '32FC1'))
+    with pytest.raises(InputError) as error:
+        pairer.depth_for(_header(0))
+    assert error.value.kind == 'depth units'
