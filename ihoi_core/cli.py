@@ -77,6 +77,9 @@ def cmd_reconstruct(args) -> int:
     from ihoi_core.image_io import read_image_rgb
     from ihoi_core.overlay import draw_overlay
     from ihoi_core.types import InputError
+    if args.depth and len(args.depth) != len(args.images):
+        print(f'--depth: {len(args.depth)} files for {len(args.images)} images', file=sys.stderr)
+        return 2
     pipeline = build_pipeline(args)
     out_root = Path(args.output)
     failures = 0
@@ -86,7 +89,9 @@ def cmd_reconstruct(args) -> int:
             out = out_root / f'{index:04d}_{Path(name).stem}'
         try:
             image = read_image_rgb(name)
-            result = pipeline(image, intrinsics_for(args, image.shape[1], image.shape[0]))
+            depth = _depth_or_none(args.depth[index], args.depth_scale) if args.depth else None
+            result = pipeline(image, intrinsics_for(args, image.shape[1], image.shape[0]),
+                              depth=depth)
         except (InputError, OSError) as err:
             print(f'{name}: skipped: {err}', file=sys.stderr)
             failures += 1
@@ -103,13 +108,26 @@ def cmd_reconstruct(args) -> int:
         summary['image'] = str(name)
         (out / 'result.json').write_text(json.dumps(summary, indent=1))
         found = '; '.join(f'{item.hand.handedness} hand, reprojection '
-                          f'{item.hand.reprojection_error_px:.1f} px, object: {item.status}'
+                          f'{item.hand.reprojection_error_px:.1f} px, '
+                          f"{'placed by depth, ' if item.hand.depth_used else ''}"
+                          f'object: {item.status}'
                           for item in result.objects) or 'no hand'
         print(f'{name}: {found}; {result.timings_ms["total"]:.0f} ms -> {out}')
         for problem in result.problems:
             print(f'{name}: {problem}', file=sys.stderr)
     pipeline.close()
     return 1 if failures == len(args.images) else 0
+
+
+def _depth_or_none(path: str, depth_scale: float):
+    """The depth image of --depth, or None (RGB only) with a warning when it is unusable."""
+    from ihoi_core.depth import load_depth_file
+    from ihoi_core.types import InputError
+    try:
+        return load_depth_file(path, depth_scale)
+    except InputError as err:
+        print(f'{path}: depth not used, RGB only: {err}', file=sys.stderr)
+        return None
 
 
 def cmd_bench(args) -> int:
@@ -129,6 +147,10 @@ def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
     p = sub.add_parser('reconstruct', help='hand and object from images -> PLY, overlay, JSON')
     p.add_argument('images', nargs='+', help='image files (jpg, png, ...)')
     p.add_argument('-o', '--output', required=True, help='output folder (one subfolder per image)')
+    p.add_argument('--depth', nargs='+', default=[], metavar='DEPTH',
+                   help='aligned depth per image, in order: 16-bit PNG (mm), .npy or .exr (m)')
+    p.add_argument('--depth-scale', type=float, default=0.0,
+                   help='metres per depth unit (0: 0.001 for 16-bit, 1 for float)')
     add_pipeline_args(p)
     p.set_defaults(func=cmd_reconstruct)
     p = sub.add_parser('bench', help='per-stage latency on the embedded sample image')

@@ -14,7 +14,8 @@ camera) fixes the hand's translation and scale, and corrects its rotation:
 4. A similarity (rotation, translation, scale; Umeyama) takes the model's palm keypoints onto
    the back-projected inliers, iterated with the inliers and the radii at the new scale. With
    fewer than `min_inliers` palm keypoints seen, the least-squares k of the agreeing keypoints
-   (any of the 21) alone.
+   (any of the 21) alone; the same when the similarity would move the reprojected keypoints
+   by more than `max_reprojection_px` (the depth then disagrees with the 2D keypoints).
 The articulation stays the keypoint fit's.
 """
 from __future__ import annotations
@@ -41,6 +42,9 @@ class DepthFitConfig:
     min_inliers: int = 3  # fewer palm keypoints agreeing: keep the RGB fit
     iterations: int = 4  # inlier / similarity rounds
     max_change: float = 0.5  # keep the RGB fit if depth changes the hand's size by more
+    # the palm's rotation from depth is dropped (scale about the camera only) if it moves the
+    # reprojected keypoints by more than this on average: the 2D keypoints disagree with it
+    max_reprojection_px: float = 15.0
 
 
 @dataclass
@@ -129,6 +133,10 @@ def place_with_depth(fit: HandFit, depth_m: np.ndarray, keypoints_2d: np.ndarray
     c_T_w[:3, :3] = c_R @ fit.c_T_w[:3, :3]
     c_T_w[:3, 3] = scale * c_R @ fit.c_T_w[:3, 3] + c_t
     c_keypoints = scale * fit.c_keypoints @ c_R.T + c_t
+    moved_px = float(np.linalg.norm(intrinsics.project(c_keypoints)
+                                    - intrinsics.project(fit.c_keypoints), axis=1).mean())
+    if moved_px > config.max_reprojection_px:
+        return _scaled_about_camera(fit, predicted, observed, seen, k, intrinsics, uv, config)
     placed = HandFit(fit.articulation, fit.scale * scale, c_T_w, c_keypoints,
                      reprojection_error(intrinsics, c_keypoints, uv))
     return DepthPlacement(placed, True, scale, int(inliers.sum()), '')

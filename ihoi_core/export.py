@@ -40,6 +40,7 @@ def hand_to_dict(hand: HandResult) -> dict:
         'keypoints_2d_px': np.round(hand.keypoints_2d, 2).tolist(),
         'c_keypoints_m': np.round(hand.c_keypoints, 5).tolist(),
         'reprojection_error_px': round(hand.reprojection_error_px, 3),
+        'depth_used': bool(hand.depth_used),
     }
 
 
@@ -61,6 +62,7 @@ def result_to_dict(result: PipelineResult) -> dict:
                           for obj in result.other_objects],
         'timings_ms': {k: round(v, 3) for k, v in result.timings_ms.items()},
         'problems': list(result.problems),
+        'depth_status': result.depth_status,
     }
 
 
