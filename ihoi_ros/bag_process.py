@@ -28,6 +28,7 @@ from pathlib import Path
 from ihoi_core.progress import progress_bar
 from ihoi_core.types import CameraIntrinsics, InputError
 from ihoi_ros.bag_io import STORAGES, BagError, BagMessage, BagReader, BagWriter, storage_of
+from ihoi_ros.depth_pairing import DepthPairer
 from ihoi_ros.interface import OUTPUT_TOPICS, camera_info_topic_for
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
@@ -59,6 +60,9 @@ class BagProcessConfig:
     fy: float = 0.0
     cx: float = 0.0
     cy: float = 0.0
+    depth_topic: str = ''  # aligned depth Image topic (16UC1 mm, 32FC1 m); '' = RGB only
+    depth_scale: float = 0.0  # metres per depth unit; 0 = by encoding
+    depth_tolerance_s: float = 0.02  # largest stamp difference of a frame and its depth
 
     def __post_init__(self):
         if self.storage not in ('', *STORAGES):
@@ -286,6 +290,10 @@ class _FrameProcessor:
         self.camera_info_problems: list[str] = []  # each kind of unusable CameraInfo, once
         self.max_pixels = getattr(getattr(pipeline, 'config', None), 'max_image_pixels',
                                   None)
+        # depth read so far (a depth image recorded after its frame is not waited for)
+        self.depth = (DepthPairer(config.depth_tolerance_s, config.depth_scale)
+                      if config.depth_topic else None)
+        self.depth_fallbacks: dict[str, int] = {}  # frames run RGB-only, per cause
 
     def deserialize(self, message: BagMessage):
         """The rclpy message; BagError naming the message when its bytes do not parse."""
@@ -320,7 +328,20 @@ class _FrameProcessor:
             config = self.config
             intrinsics = CameraIntrinsics.from_values(width, height, config.fx, config.fy,
                                                       config.cx, config.cy)
-        return image_rgb, self.pipeline(image_rgb, intrinsics)
+        depth = self._depth_for(msg.header)
+        if depth is None:
+            return image_rgb, self.pipeline(image_rgb, intrinsics)
+        return image_rgb, self.pipeline(image_rgb, intrinsics, depth=depth)
+
+    def _depth_for(self, header):
+        """The frame's paired depth image, or None (RGB only; the cause is counted)."""
+        if self.depth is None:
+            return None
+        try:
+            return self.depth.depth_for(header)
+        except InputError as error:
+            self.depth_fallbacks[error.kind] = self.depth_fallbacks.get(error.kind, 0) + 1
+            return None
 
 
 def process_bag(config: BagProcessConfig, pipeline, progress_stream=None) -> BagSummary:
@@ -343,7 +364,12 @@ def process_bag(config: BagProcessConfig, pipeline, progress_stream=None) -> Bag
 def _process(config: BagProcessConfig, pipeline, reader: BagReader,
              progress_stream) -> BagSummary:
     topics = reader.topics
-    image_topic, info_topic = choose_topics(topics, config.image_topic, config.camera_info_topic)
+    colour_topics = {name: t for name, t in topics.items() if name != config.depth_topic}
+    image_topic, info_topic = choose_topics(colour_topics, config.image_topic,
+                                            config.camera_info_topic)
+    if config.depth_topic and getattr(topics.get(config.depth_topic), 'msgtype',
+                                      None) != IMAGE_TYPE:
+        raise ValueError(f'depth topic {config.depth_topic} is not an Image topic of the bag')
     output = Path(config.output)
     export_root = Path(config.export_dir) if config.export_dir else None
     doomed = [doomed_path for path, is_bag in ((output, True), (export_root, False))
@@ -372,6 +398,8 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
             else:
                 if message.topic.name == info_topic:
                     run.processor.camera_info(message)  # BagError when it does not deserialize
+                elif message.topic.name == config.depth_topic and run.processor.depth:
+                    run.processor.depth.add(run.processor.deserialize(message))
                 run.copy(message)
         summary.status = 'complete'
     except BagError as error:
@@ -384,6 +412,8 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
             summary.status, summary.error = 'partial', 'stopped by an internal error'
         progress.update(summary.frames - progress.n)
         progress.close()
+        summary.notes += [f'{n} frames ran RGB-only: {kind}' for kind, n
+                          in sorted(run.processor.depth_fallbacks.items())]
         run.finish()
     return summary
 

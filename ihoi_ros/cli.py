@@ -26,6 +26,12 @@ def _add_bag_parser(sub) -> None:
     p.add_argument('--camera-info-topic', default=None,
                    help="CameraInfo topic (default: <image namespace>/camera_info or the bag's "
                    "only one; '' = none, use --fx ... or the default intrinsics)")
+    p.add_argument('--depth-topic', default='',
+                   help="aligned depth Image topic (16UC1 mm, 32FC1 m); '' = RGB only")
+    p.add_argument('--depth-scale', type=float, default=0.0,
+                   help='metres per depth unit (0: by encoding)')
+    p.add_argument('--depth-tolerance-s', type=float, default=0.02,
+                   help='largest stamp difference between a frame and its depth image')
     p.add_argument('--export', default='', metavar='DIR',
                    help='also write per-frame files: meshes, result.json, overlay.png')
     p.add_argument('--mesh-format', choices=('ply', 'glb'), default='ply',
@@ -69,7 +75,8 @@ def cmd_bag(args) -> int:
         storage=args.storage, export_dir=args.export, mesh_format=args.mesh_format,
         debug_image=not args.no_debug_image, skip_bad_frames=args.skip_bad_frames,
         overwrite=args.overwrite, fx=args.fx or 0.0, fy=args.fy or 0.0, cx=args.cx or 0.0,
-        cy=args.cy or 0.0)
+        cy=args.cy or 0.0, depth_topic=args.depth_topic, depth_scale=args.depth_scale,
+        depth_tolerance_s=args.depth_tolerance_s)
     pipeline = build_pipeline(args)
     signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)  # close the output bag on SIGTERM
     try:
