@@ -9,8 +9,9 @@ camera) fixes the hand's translation and scale, and corrects its rotation:
 2. The camera sees the skin in front of the joint: the joint lies the finger's radius (measured
    on the hand mesh at rest, times the hand's scale) behind the reading, on the pixel's ray.
 3. Robust start: the scale k about the camera centre (which keeps every projection) that is
-   the median of the ratios observed / predicted over all keypoints; palm readings farther than `inlier_m` from the
-   scaled model are outliers (a keypoint hidden by the object, on the background, a hole).
+   the median of the ratios observed / predicted over all keypoints; palm readings farther
+   than `inlier_m` from the scaled model are outliers (a keypoint hidden by the object, on
+   the background, a hole).
 4. A similarity (rotation, translation, scale; Umeyama) takes the model's palm keypoints onto
    the back-projected inliers, iterated with the inliers and the radii at the new scale. With
    fewer than `min_inliers` palm keypoints seen, the least-squares k of the agreeing keypoints

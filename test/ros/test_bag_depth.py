@@ -7,7 +7,7 @@ from ihoi_core.types import CameraIntrinsics, PipelineResult
 from ihoi_ros.bag_io import BagWriter
 from ihoi_ros.bag_process import BagProcessConfig, process_bag
 
-from test_bag import IMAGE_TOPIC, SIZE, START_NS, read_bag, write_input_bag
+from test_bag import IMAGE_TOPIC, SIZE, read_bag, write_input_bag
 
 DEPTH_TOPIC = '/cam/aligned_depth_to_color/image_raw'
 
