@@ -90,8 +90,9 @@ def cmd_reconstruct(args) -> int:
         try:
             image = read_image_rgb(name)
             depth = _depth_or_none(args.depth[index], args.depth_scale) if args.depth else None
-            result = pipeline(image, intrinsics_for(args, image.shape[1], image.shape[0]),
-                              depth=depth)
+            intrinsics = intrinsics_for(args, image.shape[1], image.shape[0])
+            result = (pipeline(image, intrinsics) if depth is None
+                      else pipeline(image, intrinsics, depth=depth))
         except (InputError, OSError) as err:
             print(f'{name}: skipped: {err}', file=sys.stderr)
             failures += 1
