@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ihoi_core.depth import DepthImage, align_depth, depth_from_raw
+from ihoi_core.depth_fit import DepthFitConfig, place_with_depth
 from ihoi_core.geometry import transform_points
 from ihoi_core.hand_fit import (HandFit, HandFitConfig, fit_hand, posed_keypoints,
                                 reprojection_error)
@@ -34,6 +36,7 @@ class PipelineConfig:
     fit: HandFitConfig = field(default_factory=HandFitConfig)
     refine: bool = False  # test-time refinement of the chosen hand against the object (refine.py)
     refinement: RefineConfig = field(default_factory=RefineConfig)
+    depth_fit: DepthFitConfig = field(default_factory=DepthFitConfig)  # with a depth image
 
     def __post_init__(self):
         if self.hand not in HAND_CHOICES:
@@ -75,6 +78,7 @@ class HandStage:
 
     image_rgb: np.ndarray  # (H, W, 3) uint8, validated
     result: PipelineResult  # hands and their timings; objects still empty
+    depth_m: np.ndarray | None = None  # (H, W) aligned depth, metres (NaN = none), or None
 
 
 class Pipeline:
@@ -89,24 +93,30 @@ class Pipeline:
         if config.refine and object_model is not None:
             warm_up_refinement(self.mesh)
 
-    def __call__(self, image_rgb: np.ndarray,
-                 intrinsics: CameraIntrinsics | None = None) -> PipelineResult:
-        return self.objects(self.hands(image_rgb, intrinsics))
+    def __call__(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics | None = None,
+                 depth: DepthImage | np.ndarray | None = None) -> PipelineResult:
+        """depth: an aligned depth image (DepthImage, or a raw uint16 mm / float m array);
+        a refused one (its kind in result.depth_status) leaves the frame RGB-only."""
+        return self.objects(self.hands(image_rgb, intrinsics, depth))
 
-    def hands(self, image_rgb: np.ndarray,
-              intrinsics: CameraIntrinsics | None = None) -> HandStage:
+    def hands(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics | None = None,
+              depth: DepthImage | np.ndarray | None = None) -> HandStage:
         """The first half of a frame: detect and fit the hands (MediaPipe; this thread's)."""
         image_rgb = validate_image(image_rgb, self.config.max_image_pixels)
         h, w = image_rgb.shape[:2]
         intrinsics = self._intrinsics_for(intrinsics, w, h)
+        depth_m, depth_status, depth_problem = _aligned_depth(depth, w, h)
         timings = {}
         start = time.perf_counter()
         detections = self.detector.detect(image_rgb)
         timings['detect'] = _ms_since(start)
         start = time.perf_counter()
-        hands = [self._fit(det, intrinsics) for det in detections]
+        hands = [self._fit(det, intrinsics, depth_m) for det in detections]
         timings['fit'] = _ms_since(start)
-        return HandStage(image_rgb, PipelineResult(intrinsics, hands, timings_ms=timings))
+        result = PipelineResult(intrinsics, hands, timings_ms=timings, depth_status=depth_status)
+        if depth_problem:
+            result.problems.append(depth_problem)
+        return HandStage(image_rgb, result, depth_m)
 
     def objects(self, stage: HandStage) -> PipelineResult:
         """The second half: the objects of the hands of `stage` (torch), which it completes.
@@ -115,8 +125,10 @@ class Pipeline:
         chosen = choose_hand(result.hands, self.config.hand)
         if chosen is not None:
             others = other_hands(result.hands, chosen) if self.config.hand == 'all' else []
+            # the object models that take depth get it; RGB-only calls stay as they were
+            depth_kw = {} if stage.depth_m is None else {'depth_m': stage.depth_m}
             result.objects = [self._object_or_failure(stage.image_rgb, result.intrinsics, hand,
-                                                      result, timings)
+                                                      result, timings, depth_kw)
                               for hand in [chosen, *others]]
         timings['total'] = sum(timings.values())
         return result
@@ -132,20 +144,21 @@ class Pipeline:
 
     def _object_or_failure(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
                            hand: HandResult, result: PipelineResult,
-                           timings: dict[str, float]) -> HandObject:
+                           timings: dict[str, float], depth_kw: dict) -> HandObject:
         """_object_for, but a failure costs this hand's object only (noted in result.problems),
         not the frame's other results."""
         if self.object_model is None:  # hands only: each hand still gets its entry
             return HandObject(hand, None, 'no object model')
         try:
-            return self._object_for(image_rgb, intrinsics, hand, result, timings)
+            return self._object_for(image_rgb, intrinsics, hand, result, timings, depth_kw)
         except Exception as error:  # noqa: BLE001 (the hands and other objects stay good)
             result.problems.append(f'{hand.handedness} hand: object stage failed: '
                                    f'{type(error).__name__}: {error}')
             return HandObject(hand, None, 'object stage failed')
 
     def _object_for(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics, hand: HandResult,
-                    result: PipelineResult, timings: dict[str, float]) -> HandObject:
+                    result: PipelineResult, timings: dict[str, float],
+                    depth_kw: dict) -> HandObject:
         """Reconstruct `hand`'s object (and refine the hand against it when configured).
 
         A refined hand replaces `hand` in `result.hands`; stage times add up over the hands. A
@@ -153,10 +166,11 @@ class Pipeline:
         """
         start = time.perf_counter()
         if not self.config.refine:
-            mesh, status = self.object_model.reconstruct(image_rgb, intrinsics, hand)
+            mesh, status = self.object_model.reconstruct(image_rgb, intrinsics, hand, **depth_kw)
             _add_ms(timings, 'object', start)
             return HandObject(hand, mesh, status)
-        mesh, status, sdf_fn = self.object_model.reconstruct_with_field(image_rgb, intrinsics, hand)
+        mesh, status, sdf_fn = self.object_model.reconstruct_with_field(
+            image_rgb, intrinsics, hand, **depth_kw)
         _add_ms(timings, 'object', start)
         if sdf_fn is None:
             return HandObject(hand, mesh, status)
@@ -166,7 +180,7 @@ class Pipeline:
             # As the paper: the SDF was fixed while refining; recompute it once (near the first
             # surface only, which is what a refined hand can move).
             new_mesh, new_status, _ = self.object_model.reconstruct_with_field(
-                image_rgb, intrinsics, refined, previous=sdf_fn)
+                image_rgb, intrinsics, refined, previous=sdf_fn, **depth_kw)
         except Exception as error:  # noqa: BLE001 (the first object is still good)
             result.problems.append(f'{hand.handedness} hand: refinement failed, unrefined hand '
                                    f'kept: {type(error).__name__}: {error}')
@@ -184,9 +198,11 @@ class Pipeline:
         c_keypoints = posed_keypoints(out.articulation, hand.scale, out.c_T_w, left)
         fit = HandFit(out.articulation, hand.scale, out.c_T_w, c_keypoints,
                       reprojection_error(intrinsics, c_keypoints, hand.keypoints_2d))
-        return self.hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit)
+        return self.hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit,
+                                hand.depth_used)
 
-    def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics) -> HandResult:
+    def _fit(self, det: HandDetection, intrinsics: CameraIntrinsics,
+             depth_m: np.ndarray | None = None) -> HandResult:
         fit = fit_hand(det.keypoints_2d, det.world_keypoints, det.handedness, intrinsics,
                        self.config.fit)
         if det.score < self.config.handedness_check_below:
@@ -196,10 +212,15 @@ class Pipeline:
             if other_fit.reprojection_error_px < fit.reprojection_error_px:
                 det = HandDetection(det.keypoints_2d, det.world_keypoints, other, 1.0 - det.score)
                 fit = other_fit
-        return self.hand_result(det.handedness, det.score, det.keypoints_2d, fit)
+        depth_used = False
+        if depth_m is not None:
+            placement = place_with_depth(fit, depth_m, det.keypoints_2d, intrinsics,
+                                         self.config.depth_fit)
+            fit, depth_used = placement.fit, placement.used
+        return self.hand_result(det.handedness, det.score, det.keypoints_2d, fit, depth_used)
 
     def hand_result(self, handedness: str, score: float, keypoints_2d: np.ndarray,
-                     fit: HandFit) -> HandResult:
+                    fit: HandFit, depth_used: bool = False) -> HandResult:
         """The HandResult of a fit: the posed mesh in the camera frame, mirrored for a left hand."""
         w_vertices = self.mesh.pose_np(fit.articulation, fit.scale)
         faces = self.mesh.faces
@@ -210,10 +231,22 @@ class Pipeline:
         c_vertices = transform_points(fit.c_T_w, w_vertices).astype(np.float32)
         return HandResult(handedness, score, fit.articulation, fit.scale, fit.c_T_w,
                           keypoints_2d, fit.c_keypoints, fit.reprojection_error_px,
-                          c_vertices, faces)
+                          c_vertices, faces, depth_used)
 
     def close(self) -> None:
         self.detector.close()
+
+
+def _aligned_depth(depth: DepthImage | np.ndarray | None, width: int, height: int
+                   ) -> tuple[np.ndarray | None, str, str]:
+    """(depth metres at the image size or None, depth_status, problem message or '')."""
+    if depth is None:
+        return None, 'none', ''
+    try:
+        image = depth if isinstance(depth, DepthImage) else depth_from_raw(depth)
+        return align_depth(image, width, height).depth_m, 'ok', ''
+    except InputError as error:
+        return None, error.kind, f'depth refused, frame runs RGB-only: {error}'
 
 
 def _ms_since(start: float) -> float:

@@ -40,13 +40,13 @@ class GridRecorder:
         self.model = model
         self.grids: dict[int, tuple[np.ndarray, bool]] = {}  # id(hand) -> (grid, mirrored)
 
-    def reconstruct(self, image_rgb, intrinsics, hand):
-        mesh, status, _ = self.reconstruct_with_field(image_rgb, intrinsics, hand)
+    def reconstruct(self, image_rgb, intrinsics, hand, **depth_kw):
+        mesh, status, _ = self.reconstruct_with_field(image_rgb, intrinsics, hand, **depth_kw)
         return mesh, status
 
-    def reconstruct_with_field(self, image_rgb, intrinsics, hand, previous=None):
+    def reconstruct_with_field(self, image_rgb, intrinsics, hand, previous=None, **depth_kw):
         mesh, status, sdf = self.model.reconstruct_with_field(image_rgb, intrinsics, hand,
-                                                              previous)
+                                                              previous, **depth_kw)
         if sdf is not None:
             self.grids[id(hand)] = (sdf.grid, sdf.encoded.mirrored)
         return mesh, status, sdf
@@ -90,8 +90,10 @@ class VideoPipeline:
             pipeline.object_model = self.recorder
 
     def __call__(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics | None = None,
-                 stamp_s: float = 0.0) -> PipelineResult:
-        result = self.pipeline(image_rgb, intrinsics)
+                 stamp_s: float = 0.0, **depth_kw) -> PipelineResult:
+        """The pipeline's result on this frame (depth_kw: its aligned `depth`, if any), with
+        track ids, smoothing and fusion applied."""
+        result = self.pipeline(image_rgb, intrinsics, **depth_kw)
         grids = self.recorder.take() if self.recorder is not None else {}
         if not self.config.tracks:
             return result

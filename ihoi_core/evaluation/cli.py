@@ -71,6 +71,8 @@ def register(subparsers) -> None:
     v.add_argument('--beta', type=float, default=None, help='One Euro beta')
     v.add_argument('--no-fusion', action='store_true', help='per-frame objects only')
     v.set_defaults(func=_eval_video)
+    from ihoi_core.evaluation.rgbd import register as register_rgbd
+    register_rgbd(subparsers)
 
 
 def _add_report_arguments(parser) -> None:
