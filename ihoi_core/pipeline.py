@@ -231,7 +231,7 @@ class Pipeline:
         c_vertices = transform_points(fit.c_T_w, w_vertices).astype(np.float32)
         return HandResult(handedness, score, fit.articulation, fit.scale, fit.c_T_w,
                           keypoints_2d, fit.c_keypoints, fit.reprojection_error_px,
-                          c_vertices, faces, depth_used)
+                          c_vertices, faces, depth_used=depth_used)
 
     def close(self) -> None:
         self.detector.close()
