@@ -41,6 +41,14 @@ def cdr_header_stamp(data: bytes) -> tuple[int, int]:
     return struct.unpack_from(f'{endian}iI', data, 4)
 
 
+def cdr_marker_array_stamp(data: bytes) -> tuple[int, int] | None:
+    """The stamp of a serialized MarkerArray's first Marker, or None for an empty array."""
+    endian = '<' if data[1] == 1 else '>'
+    if struct.unpack_from(f'{endian}I', data, 4)[0] == 0:
+        return None
+    return struct.unpack_from(f'{endian}iI', data, 8)
+
+
 def marker_action(data: bytes) -> int:
     """The `action` of a serialized visualization_msgs/Marker, without deserializing its points."""
     endian = '<' if data[1] == 1 else '>'
@@ -81,8 +89,14 @@ class Recorder:
                                                                       'debug_image'))}
 
     def _on_message(self, topic: str, data: bytes) -> None:
+        if self.topics[topic] == 'visualization_msgs/msg/MarkerArray':
+            stamp = cdr_marker_array_stamp(data)
+            if stamp is None:  # no hand in that frame: nothing to file it under
+                return
+        else:
+            stamp = cdr_header_stamp(data)
         with self._lock:
-            frame = self._by_stamp.setdefault(cdr_header_stamp(data), {})
+            frame = self._by_stamp.setdefault(stamp, {})
             frame.setdefault(topic, []).append(bytes(data))  # several Markers with two hands
             self._lock.notify_all()
 

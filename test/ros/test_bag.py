@@ -30,7 +30,7 @@ from ihoi_ros.bag_io import BagError, BagReader, BagWriter, jazzy_typestore
 from ihoi_ros.bag_play import BagPlayer
 from ihoi_ros.bag_process import BagProcessConfig, process_bag
 from ihoi_ros.compressed_image import compressed_image_to_rgb, rgb_to_compressed_fields
-from ihoi_ros.demo import cdr_header_stamp, marker_action, run_demo
+from ihoi_ros.demo import cdr_header_stamp, cdr_marker_array_stamp, marker_action, run_demo
 
 REPO = Path(__file__).resolve().parents[2]
 DEV_IMAGES = REPO.parent / 'shared' / 'dev_images'
@@ -576,6 +576,9 @@ def test_cdr_peeks_agree_with_rclpy():
     assert cdr_header_stamp(data) == (7, 9) and marker_action(data) == Marker.DELETE
     marker.action, marker.header.frame_id = Marker.ADD, 'a_longer_frame'
     assert marker_action(serialize_message(marker)) == Marker.ADD
+    from visualization_msgs.msg import MarkerArray
+    assert cdr_marker_array_stamp(serialize_message(MarkerArray(markers=[marker]))) == (7, 9)
+    assert cdr_marker_array_stamp(serialize_message(MarkerArray())) is None
 
 
 def test_compressed_image_conversion_and_its_errors():
