@@ -13,35 +13,51 @@ from typing import Callable
 
 
 class HandOff:
-    """A size-1 slot between two threads: a new item replaces (drops) the waiting one."""
+    """A size-1 slot between two threads: a new item replaces (drops) the waiting one.
+
+    The node's input queue (latest frame wins) and the hand-off between two stages.
+    """
 
     def __init__(self):
         self._condition = threading.Condition()
         self._item = None
         self._has_item = False
         self._closed = False
-        self.dropped = 0  # items replaced before the second stage took them
+        self.dropped = 0  # items replaced before a consumer took them
 
-    def put(self, item) -> None:
+    def put(self, item) -> bool:
+        """Queue `item`; True when it replaced (dropped) one that was still waiting."""
         with self._condition:
-            self.dropped += int(self._has_item)
+            if self._closed:
+                return False
+            replaced = self._has_item
+            self.dropped += int(replaced)
             self._item, self._has_item = item, True
             self._condition.notify()
+            return replaced
 
-    def take(self):
-        """The waiting item (blocks until there is one); None once closed."""
+    def take(self, timeout: float | None = None):
+        """The waiting item; None after `timeout` seconds (None: no limit) or once closed and
+        empty."""
         with self._condition:
-            self._condition.wait_for(lambda: self._has_item or self._closed)
+            self._condition.wait_for(lambda: self._has_item or self._closed, timeout)
             if not self._has_item:
                 return None
             item, self._item, self._has_item = self._item, None, False
             return item
 
-    def close(self) -> None:
-        """No more items: the taker returns None once the waiting item (if any) is taken."""
+    def close(self, drop_waiting: bool = False) -> None:
+        """No more items: takers return None once the waiting item is taken (or at once with
+        `drop_waiting`); later puts are dropped."""
         with self._condition:
             self._closed = True
+            if drop_waiting:
+                self._item, self._has_item = None, False
             self._condition.notify_all()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
 
 class Overlapped:

@@ -435,6 +435,7 @@ def _write_record(bag_dir: Path, record: dict) -> None:
 def add_parser(subparsers) -> None:
     """`ihoi batch`, with `ihoi bag`'s topic, export and pipeline flags."""
     from ihoi_core.cli import add_detector_args, add_pipeline_args
+    from ihoi_ros.cli import add_bag_io_args
     p = subparsers.add_parser(
         'batch', help='many rosbag2s on Ray -> output bags, meshes and Parquet tables',
         description='Run `ihoi bag` on every bag of the inputs as Ray tasks (a local Ray by '
@@ -449,21 +450,9 @@ def add_parser(subparsers) -> None:
     p.add_argument('--address', default='',
                    help="an existing Ray cluster ('auto' or ray://HOST:10001); the output "
                    'folder must be shared storage that every node sees')
-    p.add_argument('--image-topic', default='',
-                   help='Image or CompressedImage topic (default: each bag\'s only one)')
-    p.add_argument('--camera-info-topic', default=None,
-                   help="CameraInfo topic (default: <image namespace>/camera_info or the bag's "
-                   "only one; '' = none)")
-    p.add_argument('--mesh-format', choices=('ply', 'glb'), default='ply',
-                   help='format of the per-frame meshes')
-    p.add_argument('--storage', choices=('sqlite3', 'mcap'), default='',
-                   help='output bags\' storage (default: each input\'s)')
-    p.add_argument('--node-name', default='ihoi_node',
-                   help='output topics are /<node-name>/..., like the live node\'s')
+    add_bag_io_args(p)
     p.add_argument('--debug-image', action='store_true',
                    help='also write /<node-name>/debug_image (the overlay) into the output bags')
-    p.add_argument('--skip-bad-frames', action='store_true',
-                   help='skip frames that cannot be decoded instead of ending the bag')
     add_detector_args(p)
     add_pipeline_args(p)
     p.set_defaults(func=cmd_batch)

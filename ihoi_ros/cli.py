@@ -22,11 +22,7 @@ def _add_bag_parser(sub) -> None:
                        'refused unless --overwrite (runs never resume or append).')
     p.add_argument('input', help='rosbag2 folder, or a .db3 / .mcap file')
     p.add_argument('-o', '--output', required=True, help='rosbag2 folder to create')
-    p.add_argument('--image-topic', default='',
-                   help='Image or CompressedImage topic (default: the bag\'s only one)')
-    p.add_argument('--camera-info-topic', default=None,
-                   help="CameraInfo topic (default: <image namespace>/camera_info or the bag's "
-                   "only one; '' = none, use --fx ... or the default intrinsics)")
+    add_bag_io_args(p)
     p.add_argument('--depth-topic', default='',
                    help="aligned depth Image topic (16UC1 mm, 32FC1 m); '' = RGB only")
     p.add_argument('--depth-scale', type=float, default=0.0,
@@ -35,22 +31,32 @@ def _add_bag_parser(sub) -> None:
                    help='largest stamp difference between a frame and its depth image')
     p.add_argument('--export', default='', metavar='DIR',
                    help='also write per-frame files: meshes, result.json, overlay.png')
-    p.add_argument('--mesh-format', choices=('ply', 'glb'), default='ply',
-                   help='format of the exported meshes')
-    p.add_argument('--storage', choices=('sqlite3', 'mcap'), default='',
-                   help='output storage (default: the input\'s)')
-    p.add_argument('--node-name', default='ihoi_node',
-                   help='output topics are /<node-name>/..., like the live node\'s')
     p.add_argument('--no-debug-image', action='store_true',
                    help='leave out /<node-name>/debug_image (the overlay; the biggest topic)')
-    p.add_argument('--skip-bad-frames', action='store_true',
-                   help='skip frames that cannot be decoded instead of stopping')
     p.add_argument('--overwrite', action='store_true',
                    help='delete an earlier output (and --export folder) first')
     add_detector_args(p)
     add_pipeline_args(p)
     add_video_args(p)
     p.set_defaults(func=cmd_bag)
+
+
+def add_bag_io_args(parser: argparse.ArgumentParser) -> None:
+    """The flags `ihoi bag` and `ihoi batch` share: which topics, the meshes' format, the output
+    storage and topic names, and what a frame that cannot be decoded does."""
+    parser.add_argument('--image-topic', default='',
+                        help="Image or CompressedImage topic (default: the bag's only one)")
+    parser.add_argument('--camera-info-topic', default=None,
+                        help="CameraInfo topic (default: <image namespace>/camera_info or the "
+                        "bag's only one; '' = none, use --fx ... or the default intrinsics)")
+    parser.add_argument('--mesh-format', choices=('ply', 'glb'), default='ply',
+                        help='format of the per-frame meshes')
+    parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='',
+                        help="output bag storage (default: the input's)")
+    parser.add_argument('--node-name', default='ihoi_node',
+                        help="output topics are /<node-name>/..., like the live node's")
+    parser.add_argument('--skip-bad-frames', action='store_true',
+                        help='skip frames that cannot be decoded instead of ending the bag')
 
 
 def _add_play_parser(sub) -> None:

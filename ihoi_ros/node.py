@@ -25,6 +25,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
+from ihoi_core.overlap import HandOff
 from ihoi_core.overlay import draw_overlay
 from ihoi_core.settings import build_pipeline
 from ihoi_core.types import CameraIntrinsics, InputError
@@ -36,7 +37,7 @@ from ihoi_ros.image_conversion import camera_info_to_intrinsics, image_to_rgb
 from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETER_SPECS, PARAMETERS, NodeSettings,
                                 ParameterSpec, camera_info_topic_for, parameter_problem)
 from ihoi_ros.result_messages import ResultMessages, result_messages
-from ihoi_ros.worker import LatestFrameQueue, StageStats, ThrottledWarnings, window_summary
+from ihoi_ros.worker import StageStats, ThrottledWarnings, window_summary
 
 SHUTDOWN_TIMEOUT_S = 2.0  # the worker is joined within this on destroy_node()
 QOS_CHECK_PERIOD_S = 0.5  # qos auto: how often the image topic's publishers are looked up
@@ -85,7 +86,7 @@ class IhoiNode(Node):
         # Track ids, smoothing and fusion: the state of this node's one camera stream.
         self.video = VideoPipeline(self.pipeline, video_config) if video_config.tracks else None
         self.stats = StageStats()
-        self._queue = LatestFrameQueue()
+        self._queue = HandOff()  # latest frame wins
         self._warnings = ThrottledWarnings(period_s=5.0)
         self._camera_intrinsics = None  # of the last usable CameraInfo
         self._marker_ids = 1  # Marker ids the last frame used (a later frame deletes the rest)
@@ -169,7 +170,7 @@ class IhoiNode(Node):
 
     def _work(self) -> None:
         while not self._queue.closed:
-            item = self._queue.get(timeout=0.5)
+            item = self._queue.take(timeout=0.5)
             if item is None:
                 continue
             try:
@@ -289,7 +290,7 @@ class IhoiNode(Node):
     def destroy_node(self) -> None:
         """Stop the worker (joined within SHUTDOWN_TIMEOUT_S), then the node."""
         self._closing = True
-        self._queue.close()
+        self._queue.close(drop_waiting=True)
         self._worker.join(timeout=SHUTDOWN_TIMEOUT_S)
         if self._worker.is_alive():
             self.get_logger().warning(

@@ -1,4 +1,4 @@
-"""The node's plumbing that needs no ROS: latest-frame queue, throttled warnings, latency stats."""
+"""The node's plumbing that needs no ROS: throttled warnings and latency stats."""
 from __future__ import annotations
 
 import re
@@ -7,46 +7,6 @@ import time
 from collections import defaultdict, deque
 
 import numpy as np
-
-
-class LatestFrameQueue:
-    """A size-1 queue where a new item replaces (drops) the waiting one: latest frame wins."""
-
-    def __init__(self):
-        self._condition = threading.Condition()
-        self._item = None
-        self._has_item = False
-        self._closed = False
-        self.dropped = 0  # items replaced before a consumer took them
-
-    def put(self, item) -> bool:
-        """Queue `item`; True when it replaced (dropped) one that was still waiting."""
-        with self._condition:
-            replaced = self._has_item
-            self.dropped += int(replaced)
-            self._item, self._has_item = item, True
-            self._condition.notify()
-            return replaced
-
-    def get(self, timeout: float):
-        """The waiting item, or None after `timeout` seconds or once closed."""
-        with self._condition:
-            self._condition.wait_for(lambda: self._has_item or self._closed, timeout)
-            if self._closed or not self._has_item:
-                return None
-            item, self._item, self._has_item = self._item, None, False
-            return item
-
-    def close(self) -> None:
-        """Wake the consumer for good; later `get`s return None at once."""
-        with self._condition:
-            self._closed = True
-            self._item, self._has_item = None, False
-            self._condition.notify_all()
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
 
 
 class ThrottledWarnings:

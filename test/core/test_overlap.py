@@ -1,6 +1,7 @@
 """Overlapped stages: outputs keep input order and their own stamps, the newest wins the
 hand-off, each stage runs on one thread of its own, and failures do not stop the second."""
 import threading
+import time
 
 from ihoi_core.overlap import HandOff, Overlapped
 
@@ -61,3 +62,26 @@ def test_first_stage_none_hands_nothing_over_and_close_drains_the_waiting_item()
         run(stamp)
     assert run.close()
     assert done == [2]
+
+
+def test_latest_frame_wins_and_counts_drops():
+    queue = HandOff()
+    assert queue.put(1) is False
+    assert queue.put(2) is True and queue.put(3) is True
+    assert queue.take(timeout=0.01) == 3 and queue.dropped == 2
+    assert queue.take(timeout=0.01) is None  # empty: times out
+
+
+def test_close_wakes_a_waiting_consumer_at_once():
+    queue = HandOff()
+    got = []
+    consumer = threading.Thread(target=lambda: got.append(queue.take(timeout=30.0)))
+    consumer.start()
+    time.sleep(0.05)
+    start = time.monotonic()
+    queue.close(drop_waiting=True)
+    consumer.join(timeout=5.0)
+    assert not consumer.is_alive() and time.monotonic() - start < 1.0
+    assert got == [None] and queue.closed
+    queue.put(4)
+    assert queue.take(timeout=0.01) is None  # closed stays closed

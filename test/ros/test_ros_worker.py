@@ -1,33 +1,8 @@
-"""The node's ROS-free plumbing: latest-frame queue, throttled warnings, latency windows."""
-import threading
-import time
+"""The node's ROS-free plumbing: throttled warnings, latency windows."""
 
 import numpy as np
 
-from ihoi_ros.worker import LatestFrameQueue, StageStats, ThrottledWarnings, window_summary
-
-
-def test_latest_frame_wins_and_counts_drops():
-    queue = LatestFrameQueue()
-    assert queue.put(1) is False
-    assert queue.put(2) is True and queue.put(3) is True
-    assert queue.get(timeout=0.01) == 3 and queue.dropped == 2
-    assert queue.get(timeout=0.01) is None  # empty: times out
-
-
-def test_close_wakes_a_waiting_consumer_at_once():
-    queue = LatestFrameQueue()
-    got = []
-    consumer = threading.Thread(target=lambda: got.append(queue.get(timeout=30.0)))
-    consumer.start()
-    time.sleep(0.05)
-    start = time.monotonic()
-    queue.close()
-    consumer.join(timeout=5.0)
-    assert not consumer.is_alive() and time.monotonic() - start < 1.0
-    assert got == [None] and queue.closed
-    queue.put(4)
-    assert queue.get(timeout=0.01) is None  # closed stays closed
+from ihoi_ros.worker import StageStats, ThrottledWarnings, window_summary
 
 
 def test_throttled_warnings_per_kind_of_problem():
