@@ -332,8 +332,13 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except StartupError as error:
+        if not rclpy.ok():  # a Ctrl-C shut the context down while the node was starting
+            return 0
         rclpy.logging.get_logger('ihoi_node').error(str(error))
         return 1
+    except Exception:  # noqa: BLE001 (rclpy's errors once a Ctrl-C invalidated the context)
+        if rclpy.ok():
+            raise
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         if executor is not None:

@@ -47,7 +47,7 @@ def run_and_interrupt(delay_s: float, *ros_args: str, after: str = '') -> tuple[
     return process.returncode, ''.join(output), seconds
 
 
-@pytest.mark.parametrize('delay_s', [0.2, 0.5, 1.0, 1.5, 3.0])
+@pytest.mark.parametrize('delay_s', [0.2, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
 def test_sigint_at_any_moment_exits_0_without_a_traceback(delay_s):
     returncode, output, seconds = run_and_interrupt(delay_s, '-p', 'checkpoint:=none')
     assert 'Traceback' not in output, output
