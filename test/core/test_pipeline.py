@@ -1,24 +1,11 @@
 import numpy as np
 import pytest
+from core_fakes import KnownHands
 
 from ihoi_core.hand_model import forward_kinematics_np
 from ihoi_core.mediapipe_hands import HandDetection
 from ihoi_core.pipeline import Pipeline, PipelineConfig, choose_hand, validate_image
 from ihoi_core.types import CameraIntrinsics, InputError, ObjectMesh
-
-
-class _KnownHands:
-    """A detector that reports fixed hands: the pipeline's other stages stay real."""
-
-    def __init__(self, detections):
-        self.detections = detections
-
-    def detect(self, image_rgb):
-        return [HandDetection(d.keypoints_2d.copy(), d.world_keypoints.copy(), d.handedness,
-                              d.score) for d in self.detections]
-
-    def close(self):
-        pass
 
 
 def _detection(handedness, offset_x, size):
@@ -56,7 +43,7 @@ class _Sphere:
 def test_hand_choice(policy, expected):
     dets = [_detection('right', 0.05, 0.9), _detection('left', -0.05, 1.2)]
     sphere = _Sphere()
-    pipe = Pipeline(PipelineConfig(hand=policy), sphere, _KnownHands(dets))
+    pipe = Pipeline(PipelineConfig(hand=policy), sphere, KnownHands(dets))
     result = pipe(np.zeros((480, 640, 3), np.uint8))
     assert len(result.hands) == 2 and result.hand.handedness == expected
     assert result.object_status == 'ok' and result.object_mesh is not None
@@ -68,7 +55,7 @@ def test_hand_choice(policy, expected):
 def test_every_hand_gets_its_own_object_with_policy_all():
     dets = [_detection('right', 0.05, 0.9), _detection('left', -0.05, 1.2),
             _detection('right', 0.0, 1.0)]
-    result = Pipeline(PipelineConfig(hand='all'), _Sphere(), _KnownHands(dets))(
+    result = Pipeline(PipelineConfig(hand='all'), _Sphere(), KnownHands(dets))(
         np.zeros((480, 640, 3), np.uint8))
     items = result.objects
     assert [item.hand.box_size_px for item in items] == sorted(
@@ -77,14 +64,14 @@ def test_every_hand_gets_its_own_object_with_policy_all():
     for item in items:  # each mesh is built from its own hand (the fake puts it on its wrist)
         assert item.status == 'ok'
         np.testing.assert_allclose(item.mesh.c_vertices, item.hand.c_keypoints[:3], atol=1e-6)
-    hands_only = Pipeline(PipelineConfig(hand='all'), None, _KnownHands(dets))(
+    hands_only = Pipeline(PipelineConfig(hand='all'), None, KnownHands(dets))(
         np.zeros((480, 640, 3), np.uint8))
     assert [(item.mesh, item.status) for item in hands_only.objects] == \
         [(None, 'no object model')] * 3
 
 
 def test_left_hand_mesh_is_a_proper_left_hand():
-    pipe = Pipeline(PipelineConfig(), None, _KnownHands([_detection('left', 0.0, 1.0)]))
+    pipe = Pipeline(PipelineConfig(), None, KnownHands([_detection('left', 0.0, 1.0)]))
     hand = pipe(np.zeros((480, 640, 3), np.uint8)).hand
     assert hand.handedness == 'left' and hand.reprojection_error_px < 1.0
     assert np.linalg.det(hand.c_T_w[:3, :3]) == pytest.approx(1.0)
@@ -98,7 +85,7 @@ def test_left_hand_mesh_is_a_proper_left_hand():
 
 
 def test_no_hand_means_no_object():
-    pipe = Pipeline(PipelineConfig(), _Sphere(), _KnownHands([]))
+    pipe = Pipeline(PipelineConfig(), _Sphere(), KnownHands([]))
     result = pipe(np.zeros((48, 64, 3), np.uint8))
     assert result.hand is None and result.object_mesh is None and result.object_status == 'no hand'
 
@@ -116,14 +103,14 @@ def test_bad_images_raise_input_error(image, message):
 
 
 def test_bad_intrinsics_raise_input_error():
-    pipe = Pipeline(PipelineConfig(), None, _KnownHands([]))
+    pipe = Pipeline(PipelineConfig(), None, KnownHands([]))
     bad = CameraIntrinsics(float('nan'), 500.0, 320.0, 240.0, 640, 480)
     with pytest.raises(InputError, match='non-finite'):
         pipe(np.zeros((480, 640, 3), np.uint8), bad)
 
 
 def test_intrinsics_follow_a_resized_image():
-    pipe = Pipeline(PipelineConfig(), None, _KnownHands([]))
+    pipe = Pipeline(PipelineConfig(), None, KnownHands([]))
     result = pipe(np.zeros((240, 320, 3), np.uint8), CameraIntrinsics(600, 600, 320, 240, 640, 480))
     assert (result.intrinsics.fx, result.intrinsics.cx) == (300.0, 160.0)
 
@@ -135,12 +122,12 @@ def test_choose_hand_empty():
 def test_unsure_handedness_is_decided_by_the_fit():
     wrong = _detection('right', 0.0, 1.0)
     wrong.handedness, wrong.score = 'left', 0.55  # MediaPipe unsure and wrong
-    pipe = Pipeline(PipelineConfig(), None, _KnownHands([wrong]))
+    pipe = Pipeline(PipelineConfig(), None, KnownHands([wrong]))
     hand = pipe(np.zeros((480, 640, 3), np.uint8)).hand
     assert hand.handedness == 'right' and hand.score == pytest.approx(0.45)
     sure = _detection('right', 0.0, 1.0)
     sure.handedness, sure.score = 'left', 0.95  # confident: taken as it is
-    pipe = Pipeline(PipelineConfig(), None, _KnownHands([sure]))
+    pipe = Pipeline(PipelineConfig(), None, KnownHands([sure]))
     hand = pipe(np.zeros((480, 640, 3), np.uint8)).hand
     assert hand.handedness == 'left'
 
@@ -156,7 +143,7 @@ def test_refinement_moves_fingers_out_of_the_object_and_recomputes_it():
     det.world_keypoints = c_kp - c_kp.mean(0)
     sphere = _Sphere()
     config = PipelineConfig(refine=True)
-    result = Pipeline(config, sphere, _KnownHands([det]))(np.zeros((480, 640, 3), np.uint8))
+    result = Pipeline(config, sphere, KnownHands([det]))(np.zeros((480, 640, 3), np.uint8))
     assert 'refine' in result.timings_ms and len(sphere.calls) == 2  # recomputed once
     before, after = sphere.calls
     np.testing.assert_allclose(after, result.hand.articulation)
@@ -201,10 +188,10 @@ def test_refinement_is_warmed_up_at_start_only_when_it_will_run(monkeypatch):
     import ihoi_core.pipeline as pipeline_module
     calls = []
     monkeypatch.setattr(pipeline_module, 'warm_up_refinement', calls.append)
-    Pipeline(PipelineConfig(refine=True), _Sphere(), _KnownHands([]))
+    Pipeline(PipelineConfig(refine=True), _Sphere(), KnownHands([]))
     assert len(calls) == 1
-    Pipeline(PipelineConfig(refine=False), _Sphere(), _KnownHands([]))
-    Pipeline(PipelineConfig(refine=True), None, _KnownHands([]))  # hands only: never refines
+    Pipeline(PipelineConfig(refine=False), _Sphere(), KnownHands([]))
+    Pipeline(PipelineConfig(refine=True), None, KnownHands([]))  # hands only: never refines
     assert len(calls) == 1
 
 
@@ -236,16 +223,16 @@ class _FailsForSmallHands(_Sphere):
 
 def test_a_failing_object_stage_costs_that_hand_only():
     dets = [_detection('right', 0.05, 0.9), _detection('left', -0.05, 1.2)]
-    sizes = Pipeline(PipelineConfig(), None, _KnownHands(dets))(np.zeros((480, 640, 3), np.uint8))
+    sizes = Pipeline(PipelineConfig(), None, KnownHands(dets))(np.zeros((480, 640, 3), np.uint8))
     assert min(h.box_size_px for h in sizes.hands) < 250 < max(h.box_size_px for h in sizes.hands)
-    result = Pipeline(PipelineConfig(hand='all'), _FailsForSmallHands(), _KnownHands(dets))(
+    result = Pipeline(PipelineConfig(hand='all'), _FailsForSmallHands(), KnownHands(dets))(
         np.zeros((480, 640, 3), np.uint8))
     assert result.object_status == 'ok' and result.object_mesh is not None  # the large hand
     (other,) = result.other_objects
     assert other.mesh is None and other.status == 'object stage failed'
     assert result.problems == ['right hand: object stage failed: RuntimeError: boom']
     refined = Pipeline(PipelineConfig(hand='largest', refine=True),
-                       _FailsForSmallHands(field_fails=True), _KnownHands(dets))(
+                       _FailsForSmallHands(field_fails=True), KnownHands(dets))(
         np.zeros((480, 640, 3), np.uint8))
     assert refined.object_status == 'ok' and 'refine' not in refined.timings_ms
     assert refined.problems == ['left hand: refinement failed, unrefined hand kept: '

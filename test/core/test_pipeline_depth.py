@@ -1,5 +1,6 @@
 """The pipeline with an aligned depth image, and without one (unchanged)."""
 import numpy as np
+from core_fakes import KnownHands
 
 from ihoi_core.depth_fit import skin_radii
 from ihoi_core.hand_fit import fit_hand
@@ -10,18 +11,6 @@ from ihoi_core.types import CameraIntrinsics
 
 INTR = CameraIntrinsics.default_for(640, 480)
 IMAGE = np.zeros((480, 640, 3), np.uint8)
-
-
-class _KnownHands:
-    def __init__(self, detections):
-        self.detections = detections
-
-    def detect(self, image_rgb):
-        return [HandDetection(d.keypoints_2d.copy(), d.world_keypoints.copy(), d.handedness,
-                              d.score) for d in self.detections]
-
-    def close(self):
-        pass
 
 
 def _hand(size_error=1.0):
@@ -49,7 +38,7 @@ def _same_hands(a, b):
 
 def test_without_depth_results_are_unchanged():
     detection, _, _ = _hand(1.2)
-    pipe = Pipeline(PipelineConfig(), None, _KnownHands([detection]))
+    pipe = Pipeline(PipelineConfig(), None, KnownHands([detection]))
     plain = pipe(IMAGE, INTR)
     rgb = fit_hand(detection.keypoints_2d, detection.world_keypoints, 'right', INTR)
     np.testing.assert_array_equal(plain.hands[0].c_T_w, rgb.c_T_w)
@@ -65,7 +54,7 @@ def test_without_depth_results_are_unchanged():
 
 def test_depth_places_the_hand():
     detection, truth, depth = _hand(1.2)
-    pipe = Pipeline(PipelineConfig(), None, _KnownHands([detection]))
+    pipe = Pipeline(PipelineConfig(), None, KnownHands([detection]))
     rgb = pipe(IMAGE, INTR).hands[0]
     assert abs(rgb.c_T_w[2, 3] - truth.c_T_w[2, 3]) > 0.05
     result = pipe(IMAGE, INTR, depth=depth)
