@@ -205,7 +205,8 @@ class IhoiNode(Node):
         overlay = None
         debug_image_pub = self._publishers_by_topic['debug_image']
         if settings.publish_debug_image and debug_image_pub.get_subscription_count():
-            overlay = draw_overlay(image_rgb, result)  # costly (docs/realtime.md): only when watched
+            # costly (docs/realtime.md): drawn only while something subscribes
+            overlay = draw_overlay(image_rgb, result)
         messages = result_messages(msg.header, result, overlay, self._marker_ids)
         for problem in [*result.problems, *messages.problems]:
             self._warn(problem)
