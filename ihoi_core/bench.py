@@ -60,7 +60,7 @@ def run_bench(pipeline, image_path: str = '', repeats: int = 30, warmup: int = 3
 # once (in a rotating order) and the figures to compare are ratios of medians from one run.
 
 VARIANT_KEYS = ('threads', 'busy', 'coarse_resolution', 'levels', 'band_factor', 'max_points',
-                'chunk_size', 'compile_query')
+                'chunk_size', 'compile_query', 'folded_query')
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,7 @@ def parse_variant(text: str) -> Variant:
             raise ValueError(f'variant item {item!r}: expected KEY=VALUE, KEY one of '
                              f'{", ".join(VARIANT_KEYS)}')
         changes[key] = (float(value) if key == 'band_factor' else
-                        bool(int(value)) if key == 'compile_query' else int(value))
+                        bool(int(value)) if key in ('compile_query', 'folded_query') else int(value))
     threads, busy = changes.pop('threads', 0), changes.pop('busy', None)
     return Variant(text or 'default', threads, changes, busy)
 

@@ -116,6 +116,9 @@ class InferenceConfig:
     # Run the point network through torch.compile (needs a C++ compiler; falls back to eager
     # with a warning): same values, fewer passes over memory. docs/realtime.md.
     compile_query: bool = False
+    # Query through sdf/folded_query.py: the decoder's affine inputs folded into one small
+    # weight per image, fewer copies; the same values to float rounding. docs/realtime.md.
+    folded_query: bool = True
     # A held object touches its hand: keep only the mesh pieces that come within this distance
     # of the conditioning hand's surface (the nearest piece when none does); None keeps all.
     # Off: with noisy hands the pieces away from the hand are often real.

@@ -16,7 +16,6 @@ from typing import Callable
 import numpy as np
 import torch
 import torch.nn.functional as F
-from scipy import ndimage
 from skimage import measure
 
 SDFFunction = Callable[[np.ndarray], np.ndarray]  # (N, 3) float32 normalized -> (N,) SDF
@@ -65,6 +64,19 @@ def _active_cells(grid: np.ndarray, band: float, max_cells: int | None) -> np.nd
     return active
 
 
+def _dilate_cube(mask: np.ndarray) -> np.ndarray:
+    """Binary dilation of a 3D mask by the 3x3x3 cube (zero outside): as
+    ndimage.binary_dilation with that structure, one axis at a time."""
+    for axis in range(3):
+        out = mask.copy()
+        lo, hi = [slice(None)] * 3, [slice(None)] * 3
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        out[tuple(lo)] |= mask[tuple(hi)]
+        out[tuple(hi)] |= mask[tuple(lo)]
+        mask = out
+    return mask
+
+
 def _upsample(grid: np.ndarray) -> np.ndarray:
     """Trilinear upsampling of an (r,)*3 grid to (2r - 1,)*3 (coarse points stay exact)."""
     r = grid.shape[0]
@@ -95,7 +107,7 @@ def sparse_grid(sdf_fn: SDFFunction, chunk_size: int, coarse_resolution: int = 9
         known[::2, ::2, ::2] = True
         centres = np.zeros(fine.shape, bool)  # fine point at the centre of each active cell
         centres[1::2, 1::2, 1::2] = active
-        need = ndimage.binary_dilation(centres, np.ones((3, 3, 3), bool)) & ~known
+        need = _dilate_cube(centres) & ~known
         ids = np.argwhere(need)
         if len(ids):
             axis = grid_axis(fine.shape[0])

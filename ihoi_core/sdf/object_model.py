@@ -20,6 +20,7 @@ from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.crop import project
 from ihoi_core.sdf.depth_fusion import fuse_depth_into_grid
+from ihoi_core.sdf.folded_query import FoldedQuery
 from ihoi_core.sdf.hand_view import (MIRROR_WRIST, Pose, hand_crop, model_keypoints_c,
                                      right_hand_pose, right_hand_view)
 from ihoi_core.sdf.meshing import keep_components_near, mesh_from_grid, sparse_grid, update_grid
@@ -103,16 +104,17 @@ class SDFObjectModel:
         chunk = self.config.chunk_size
         condition = encoded.condition
         condition.w_T_j  # the cached joint frames, computed once outside the compiled graph
+        query = (self._query() if compiled else
+                 FoldedQuery(self.model) if self.config.folded_query else self.model.query)
 
         def sdf_fn(n_points: np.ndarray) -> np.ndarray:
-            # no_grad, not inference_mode: compiled graphs are guarded on the grad mode and
-            # torch.compile fails under inference_mode.
-            with torch.no_grad():
+            # Compiled graphs are guarded on the grad mode and torch.compile fails under
+            # inference_mode: no_grad for them.
+            with torch.no_grad() if compiled else torch.inference_mode():
                 pts = torch.from_numpy(np.ascontiguousarray(n_points, np.float32))[None]
                 count = pts.shape[1]
                 if compiled and count < chunk:
                     pts = torch.nn.functional.pad(pts, (0, 0, 0, chunk - count))
-                query = self._query() if compiled else self.model.query
                 return query(pts, encoded.features, condition)[0, :count].numpy()
         return sdf_fn
 
