@@ -87,6 +87,14 @@ class FoldedQuery:
     def __call__(self, n_points: torch.Tensor, features: ImageFeatures,
                  hand: HandCondition) -> torch.Tensor:
         """n_points: (B, N, 3) normalized frame of `hand` -> (B, N) SDF, normalized units."""
+        inputs, weight, bias = self.decoder_input(n_points, features, hand)
+        return self.decoder_tail(inputs, weight, bias)
+
+    def decoder_input(self, n_points: torch.Tensor, features: ImageFeatures,
+                      hand: HandCondition) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The folded first product's operands: inputs (B, N, D), weight (B, 2h, D) and bias
+        (B, 2h); inputs @ weight^T + bias are layer 0's pre-activation and then the skip
+        layer's per-point term."""
         model, dec = self.model, self.model.decoder
         dtype = n_points.dtype
         hidden = dec.cfg.hidden
@@ -124,7 +132,13 @@ class FoldedQuery:
                  for role in ('sin', 'cos', 'pixel')]
         weight = torch.cat([fixed[0], fixed[1], w_n, fixed[2]], 2)
         trig = [torch.sin(angles), torch.cos(angles)] if angles.shape[-1] else []
-        inputs = torch.cat(trig + [n_points] + pixel, -1)
+        return torch.cat(trig + [n_points] + pixel, -1), weight, bias
+
+    def decoder_tail(self, inputs: torch.Tensor, weight: torch.Tensor,
+                     bias: torch.Tensor) -> torch.Tensor:
+        """decoder_input's operands -> (B, N) SDF: the product, then the decoder's layers."""
+        dec = self.model.decoder
+        hidden, skip = dec.cfg.hidden, dec.cfg.skip_layer
         both = torch.baddbmm(bias[:, None], inputs, weight.transpose(1, 2))  # (B, N, 2h)
         x, skip_term = _activate(dec, both[..., :hidden]), both[..., hidden:]
         for i in range(1, dec.cfg.layers):
