@@ -116,3 +116,15 @@ def test_only_the_pieces_near_the_hand_are_kept():
     np.testing.assert_array_equal(far_verts, near_verts)
     both_verts, both_faces = keep_components_near(verts, faces, hand, max_gap=2.0)
     assert len(both_faces) == len(faces)
+
+
+@pytest.mark.parametrize('shape', [(17, 17, 17), (65, 65, 65), (4, 5, 6)])
+def test_cube_dilation_equals_scipy_binary_dilation(shape):
+    from scipy import ndimage
+
+    from ihoi_core.sdf.meshing import _dilate_cube
+    mask = np.random.default_rng(1).random(shape) < 0.02
+    mask[0, 0, 0] = mask[-1, -1, -1] = True  # the borders too
+    expected = ndimage.binary_dilation(mask, np.ones((3, 3, 3), bool))
+    assert expected.sum() > mask.sum()
+    np.testing.assert_array_equal(_dilate_cube(mask), expected)
