@@ -11,6 +11,7 @@ def test_parse_variant():
         Variant('threads=1,max_points=12000,band_factor=0.2,compile_query=1', 1,
                 {'max_points': 12000, 'band_factor': 0.2, 'compile_query': True})
     assert parse_variant('') == Variant('default', 0, {})
+    assert parse_variant('folded_query=0') == Variant('folded_query=0', 0, {'folded_query': False})
     assert parse_variant('busy=2,threads=1') == Variant('busy=2,threads=1', 1, {}, 2)
     with pytest.raises(ValueError, match='KEY=VALUE'):
         parse_variant('colour=3')
