@@ -228,3 +228,93 @@ def run_stream(pipeline, image_path: str = '', seconds: float = 5.0, blocks: int
     return {mode: {'hz': frames / (seconds * blocks), 'median_ms': float(np.median(lat)),
                    'p90_ms': float(np.percentile(lat, 90)), 'frames': frames}
             for mode, (lat, frames) in figures.items()}
+
+
+# The object stage in parts, and the floor of its point queries: `python -m ihoi_core.bench`.
+
+OBJECT_PARTS = ('encode', 'queries', 'grid', 'mesh', 'object', 'products')
+
+
+def object_stage_parts(pipeline, image_path: str = '', repeats: int = 15, warmup: int = 2
+                       ) -> tuple[dict[str, list[float]], int]:
+    """Wall ms per part of the object stage on the bench image's chosen hand, per repeat:
+    'encode' (crop + image encoder), 'queries' (the point network), 'grid' (the rest of the
+    coarse-to-fine grid), 'mesh' (marching cubes, components, camera frame), 'object' (their
+    sum), and 'products': the decoder's matrix products and activations alone (folded
+    weights, inputs given) on as many points in the same chunks, the floor of 'queries' with
+    this network and point count. Also returns the points queried per frame."""
+    import time
+
+    import torch
+
+    from ihoi_core.sdf.folded_query import FoldedQuery
+    from ihoi_core.sdf.meshing import sparse_grid
+    from ihoi_core.sdf.object_model import grid_mesh
+    image = read_image_rgb(str(Path(image_path) if image_path else SAMPLE_IMAGE))
+    result = pipeline(image)
+    if result.hand is None:
+        raise ValueError('no hand found in the bench image')
+    model, hand, cfg = pipeline.object_model, result.hand, pipeline.object_model.config
+    folded = FoldedQuery(model.model)
+    parts: dict[str, list[float]] = {name: [] for name in OBJECT_PARTS}
+    queried = 0
+    for repeat in range(warmup + repeats):
+        spent = {'queries': 0.0}
+        start = time.perf_counter()
+        encoded = model.encode(image, result.intrinsics, hand)
+        encoded_s = time.perf_counter()
+        sdf_fn = model.sdf_function(encoded)
+
+        def timed(points, sdf_fn=sdf_fn, spent=spent):
+            t = time.perf_counter()
+            values = sdf_fn(points)
+            spent['queries'] += time.perf_counter() - t
+            return values
+        grid, queried = sparse_grid(timed, cfg.chunk_size, cfg.coarse_resolution, cfg.levels,
+                                    cfg.band_factor, cfg.max_points)
+        grid_s = time.perf_counter()
+        grid_mesh(grid, hand, encoded.mirrored, cfg.max_gap_to_hand_m)
+        end = time.perf_counter()
+        with torch.inference_mode():
+            points = torch.zeros(1, cfg.chunk_size, 3)
+            _, weight, bias = folded.decoder_input(points, encoded.features, encoded.condition)
+            inputs = torch.rand(1, cfg.chunk_size, weight.shape[-1])
+            t = time.perf_counter()
+            for chunk_start in range(0, queried, cfg.chunk_size):
+                count = min(cfg.chunk_size, queried - chunk_start)
+                folded.decoder_tail(inputs[:, :count], weight, bias)
+            products_s = time.perf_counter() - t
+        if repeat < warmup:
+            continue
+        for name, seconds in (('encode', encoded_s - start), ('queries', spent['queries']),
+                              ('grid', grid_s - encoded_s - spent['queries']),
+                              ('mesh', end - grid_s), ('object', end - start),
+                              ('products', products_s)):
+            parts[name].append(seconds * 1e3)
+    return parts, queried
+
+
+def main(argv=None) -> int:
+    """Print object_stage_parts for the pipeline the bench would build (one hand)."""
+    import argparse
+
+    from ihoi_core.settings import PipelineSettings, build_pipeline
+    parser = argparse.ArgumentParser(description='The object stage in parts, and the floor of '
+                                                 'its point queries (the decoder products).')
+    parser.add_argument('--image', default='', help='default: the embedded 640x480 sample')
+    parser.add_argument('--repeats', type=int, default=15)
+    parser.add_argument('--torch-threads', type=int, default=PipelineSettings.torch_threads)
+    args = parser.parse_args(argv)
+    pipeline = build_pipeline(PipelineSettings(hand='largest', max_hands=1,
+                                               torch_threads=args.torch_threads))
+    parts, queried = object_stage_parts(pipeline, args.image, args.repeats)
+    print(f'object stage, {args.repeats} runs, {queried} points queried per frame, torch '
+          f'threads {args.torch_threads}, cpus: {os.cpu_count()}')
+    print(f'{"part":<10}{"median ms":>12}{"p90 ms":>12}')
+    for name, values in parts.items():
+        print(f'{name:<10}{np.median(values):>12.1f}{np.percentile(values, 90):>12.1f}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,4 +1,7 @@
-"""ihoi bench --compare: variant parsing and the interleaved runs' bookkeeping."""
+"""ihoi bench: variant parsing, the interleaved runs' bookkeeping, the object stage in parts."""
+from types import SimpleNamespace
+
+import numpy as np
 import pytest
 
 from ihoi_core.bench import Variant, parse_variant, run_interleaved
@@ -41,3 +44,38 @@ def test_interleaved_alternates_and_restores():
     assert {name: r.repeats for name, r in reports.items()} == {'default': 3,
                                                                  'max_points=100': 3}
     assert pipeline.object_model.config == InferenceConfig()
+
+
+def test_object_stage_parts_times_every_part_of_the_real_stage():
+    import torch
+
+    from ihoi_core.bench import OBJECT_PARTS, object_stage_parts
+    from ihoi_core.sdf.config import DecoderConfig, EncoderConfig, ModelConfig
+    from ihoi_core.sdf.network import HandObjectSDF
+    from ihoi_core.sdf.object_model import SDFObjectModel
+    from ihoi_core.types import CameraIntrinsics, HandResult
+
+    torch.manual_seed(0)
+    small = ModelConfig(EncoderConfig(crop_size=64, stem_channels=8,
+                                      stage_channels=(8, 16, 16, 16), pixel_dim=4,
+                                      global_dim=8), DecoderConfig(hidden=32))
+    c_T_w = np.eye(4)
+    c_T_w[:3, 3] = [0.0, 0.0, 0.5]
+    hand = HandResult('right', 1.0, np.zeros((15, 3)), 1.0, c_T_w, np.zeros((21, 2)),
+                      np.zeros((21, 3)), 0.0, np.zeros((0, 3)), np.zeros((0, 3), np.int32))
+
+    class OneHand:  # the pipeline's interface that object_stage_parts uses
+        object_model = SDFObjectModel(model=HandObjectSDF(small),
+                                      config=InferenceConfig(chunk_size=256))
+
+        def __call__(self, image):
+            return SimpleNamespace(hand=hand, intrinsics=CameraIntrinsics.default_for(
+                image.shape[1], image.shape[0]))
+
+    parts, queried = object_stage_parts(OneHand(), repeats=3, warmup=0)
+    assert queried == 9 ** 3  # an untrained field is far from zero: the coarse grid only
+    assert set(parts) == set(OBJECT_PARTS)
+    assert all(len(v) == 3 and min(v) >= 0.0 for v in parts.values())
+    np.testing.assert_allclose(np.array(parts['object']),
+                               sum(np.array(parts[p]) for p in ('encode', 'queries', 'grid',
+                                                                'mesh')), rtol=0.05)

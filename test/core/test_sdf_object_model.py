@@ -194,3 +194,17 @@ def test_compiled_query_pads_chunks_and_falls_back_to_eager(monkeypatch):
     np.testing.assert_allclose(values, eager.sdf_function(encoded)(points), atol=1e-6)
     compiled.sdf_function(encoded)(points)  # eager from now on: no second warning, no compile
     assert shapes == [(1, 256, 3)]
+
+
+def test_folded_and_module_queries_give_the_same_field():
+    model = _small_model()
+    for p in model.decoder.parameters():  # a field with a surface, not the initial constant
+        torch.nn.init.normal_(p, 0.0, 0.3)
+    folded = SDFObjectModel(model=model, config=InferenceConfig(folded_query=True))
+    module = SDFObjectModel(model=model, config=InferenceConfig(folded_query=False))
+    encoded = folded.encode(IMAGE, INTR, _hand())
+    points = np.random.default_rng(2).uniform(-1, 1, (700, 3)).astype(np.float32)
+    expected = module.sdf_function(encoded)(points)
+    assert expected.std() > 0.05
+    np.testing.assert_allclose(folded.sdf_function(encoded)(points), expected,
+                               atol=1e-4 * np.abs(expected).max())
