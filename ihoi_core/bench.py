@@ -82,7 +82,8 @@ def parse_variant(text: str) -> Variant:
             raise ValueError(f'variant item {item!r}: expected KEY=VALUE, KEY one of '
                              f'{", ".join(VARIANT_KEYS)}')
         changes[key] = (float(value) if key == 'band_factor' else
-                        bool(int(value)) if key in ('compile_query', 'folded_query') else int(value))
+                        bool(int(value)) if key in ('compile_query', 'folded_query')
+                        else int(value))
     threads, busy = changes.pop('threads', 0), changes.pop('busy', None)
     return Variant(text or 'default', threads, changes, busy)
 
