@@ -3,7 +3,8 @@
 config: typed configs; crop and hand_view: the hand's crop, pose and right-hand view; encoder:
 image feature pyramid; articulation: per-point hand encodings; decoder: the SDF MLP; network: the
 nn.Module; folded_query: its query at inference with the affine inputs folded; checkpoint: loading
-weights; meshing: coarse-to-fine marching cubes; object_model: the pipeline's ObjectModel. Training is in ihoi_core.training, evaluation in ihoi_core.evaluation.
+weights; meshing: coarse-to-fine marching cubes; object_model: the pipeline's ObjectModel.
+Training is in ihoi_core.training, evaluation in ihoi_core.evaluation.
 """
 from pathlib import Path
 
