@@ -23,8 +23,8 @@ from ihoi_core.sdf.network import HandObjectSDF, ImageFeatures
 
 class FoldedQuery:
     """A callable like model.query(n_points, features, hand) -> (B, N) SDF, normalized units,
-    for inference only (no gradients through the folding). The model's weights are read on
-    every call, so it follows a model that changes."""
+    for inference (its activations work in place: not for training). The model's weights are
+    read on every call, so it follows a model that changes."""
 
     def __init__(self, model: HandObjectSDF):
         cfg = model.cfg
