@@ -38,6 +38,7 @@ class ImportConfig:
     max_ambiguous: float = 0.10  # largest share of box points with an undecided winding number
     min_inside: float = 0.005  # smallest share of box points inside (rejects sheets)
     grid_cells: int = 40  # cells of the closer's SDF grid along the longest side
+    max_spacing_m: float = 0.0025  # ... but no coarser than this, so thin walls stay inside
     margin_m: float = 0.015  # grid margin around the mesh
 
 
@@ -99,7 +100,7 @@ def exact_grid(sdf: MeshSDF, config: ImportConfig) -> SdfGrid:
     """The exact SDF sampled on a grid around the mesh, for the grasp closer."""
     lo = sdf.vertices.min(0) - config.margin_m
     extent = sdf.vertices.max(0) + config.margin_m - lo
-    spacing = np.full(3, extent.max() / config.grid_cells)
+    spacing = np.full(3, min(extent.max() / config.grid_cells, config.max_spacing_m))
     counts = np.ceil(extent / spacing).astype(int) + 1
     axes = [lo[i] + spacing[i] * np.arange(counts[i]) for i in range(3)]
     pts = np.stack(np.meshgrid(*axes, indexing='ij'), -1).reshape(-1, 3)

@@ -3,7 +3,9 @@
 Everything here is a pure function of the generation settings, so a plan can be rebuilt exactly
 to resume an interrupted run. Splits are by object instance: an object's samples all go to one of
 train / val / test, and the objects of the held-out families form a fourth split,
-`heldout_family`, never seen in the other three. Each shard holds samples of one split only.
+`heldout_family`, never seen in the other three. A fifth, `heldout_real`, holds the imported
+held-out meshes (a folder of their own: generate.GenerateConfig.heldout_objects_dir), which no
+other split uses. Each shard holds samples of one split only.
 """
 from __future__ import annotations
 
@@ -15,7 +17,9 @@ import numpy as np
 from ihoi_core.data.objects import FAMILIES
 from ihoi_core.data.sample import ObjectSpec
 
-SPLITS = ('train', 'val', 'test', 'heldout_family')
+SPLITS = ('train', 'val', 'test', 'heldout_family', 'heldout_real')
+# New plan fields left out of the fingerprint at their defaults (older folders still resume).
+_OPTIONAL_FIELDS = {'heldout_real_fraction': 0.0, 'num_heldout_objects': 0}
 
 
 @dataclass(frozen=True)
@@ -33,6 +37,8 @@ class PlanConfig:
     families: tuple[str, ...] = tuple(FAMILIES)  # procedural families in use
     num_user_objects: int = 0  # imported meshes available (mesh_import order)
     procedural_fraction: float = 1.0  # share of object slots filled procedurally (rest: user)
+    heldout_real_fraction: float = 0.0  # share of samples from the held-out imported meshes
+    num_heldout_objects: int = 0  # held-out meshes imported, indexed after the user meshes
 
 
 @dataclass
@@ -53,8 +59,10 @@ def split_counts(config: PlanConfig) -> dict[str, int]:
     n_test = int(round(config.n * config.test_fraction))
     n_held = int(round(config.n * config.heldout_fraction)) if heldout and \
         config.procedural_fraction > 0 else 0
-    return {'train': config.n - n_val - n_test - n_held, 'val': n_val, 'test': n_test,
-            'heldout_family': n_held}
+    n_real = int(round(config.n * config.heldout_real_fraction)) \
+        if config.num_heldout_objects > 0 else 0
+    return {'train': config.n - n_val - n_test - n_held - n_real, 'val': n_val, 'test': n_test,
+            'heldout_family': n_held, 'heldout_real': n_real}
 
 
 def _user_split(config: PlanConfig) -> dict[int, str]:
@@ -79,6 +87,14 @@ def object_specs(config: PlanConfig) -> dict[str, list[ObjectSpec]]:
     serial = 0
     for s_index, split in enumerate(SPLITS):
         n_objects = math.ceil(counts[split] / config.grasps_per_object)
+        if split == 'heldout_real':  # the held-out meshes only, each in turn
+            first = config.num_user_objects
+            specs[split] = []
+            for k in range(n_objects):
+                serial += 1
+                idx = first + k % config.num_heldout_objects
+                specs[split].append(ObjectSpec(f'user{idx:04d}', 'user', 0, idx))
+            continue
         rng = np.random.default_rng([config.seed, 11, s_index])
         pool = heldout if split == 'heldout_family' else regular
         users = [i for i, sp in user_split.items() if sp == split]
@@ -122,4 +138,7 @@ def plan_fingerprint(config: PlanConfig) -> dict:
     d = asdict(config)
     d['heldout_families'] = list(config.heldout_families)
     d['families'] = list(config.families)
+    for name, default in _OPTIONAL_FIELDS.items():
+        if d[name] == default:
+            del d[name]
     return d
