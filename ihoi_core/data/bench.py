@@ -2,7 +2,11 @@
 
 `detection_rate`: how often MediaPipe Hands finds the rendered hand, on the same grasps, cameras
 and looks rendered twice: with the held object and without it. A detection counts when its mean
-keypoint error is below a share of the true keypoint box (SampleConfig.mp_match_fraction).
+keypoint error is below a share of the true keypoint box (SampleConfig.mp_match_fraction). With
+imported meshes it cycles through them instead of the procedural families.
+`throughput`: seconds per finished sample (MediaPipe included, as in `ihoi data generate`) for
+imported meshes against procedural objects, alternated in one process so that a shared machine
+slows both alike.
 """
 from __future__ import annotations
 
@@ -30,20 +34,27 @@ def _matched(detector, image: np.ndarray, keypoints_2d: np.ndarray, fraction: fl
     return found, bool(found and best.handedness == 'right'), err if found else float('nan')
 
 
+def _spec(i: int, seed: int, n_user: int) -> ObjectSpec:
+    """The i-th object of a benchmark: the imported meshes in turn, else the families in turn."""
+    if n_user:
+        return ObjectSpec(f'user{i % n_user:04d}', 'user', 0, i % n_user)
+    family = list(FAMILIES)[i % len(FAMILIES)]
+    return ObjectSpec(f'{family}_{i:05d}', family, seed * 100003 + i)
+
+
 def detection_rate(n: int, seed: int, config: SampleConfig = SampleConfig(),
-                   out_dir=None) -> dict:
+                   out_dir=None, objects: list | None = None) -> dict:
     """Render n random grasps with and without their object and run MediaPipe on both."""
     from ihoi_core.mediapipe_hands import DetectorConfig, MediaPipeHands
     detector = MediaPipeHands(DetectorConfig(retry_padded=False))
-    maker = SampleMaker(config)
+    maker = SampleMaker(config, objects)
     stats = GraspStats()
-    families = list(FAMILIES)
     rows = []
     start = time.perf_counter()
     i = 0
     while len(rows) < n and i < 4 * n:
-        family = families[i % len(families)]
-        spec = ObjectSpec(f'{family}_{i:05d}', family, seed * 100003 + i)
+        spec = _spec(i, seed, len(objects or []))
+        family = spec.family
         obj, geo = maker.object(spec)
         rng = np.random.default_rng([seed, i])
         i += 1
@@ -56,7 +67,7 @@ def detection_rate(n: int, seed: int, config: SampleConfig = SampleConfig(),
                  for w in (True, False)]
         if views[0] is None:
             continue
-        row = {'family': family, 'grasp_type': grasp.grasp_type,
+        row = {'family': family, 'object': obj.object_id, 'grasp_type': grasp.grasp_type,
                'viewpoint': views[0].viewpoint,
                'box_fraction': float((views[0].keypoints_2d.max(0)
                                       - views[0].keypoints_2d.min(0)).max()) / max(
@@ -94,4 +105,31 @@ def summarize(rows: list[dict], seconds: float) -> dict:
     out['by_group'] = {k: {'n': len(v), 'with_object': round(float(np.mean(
         [r['with_object'] for r in v])), 3), 'without_object': round(float(np.mean(
             [r['without_object'] for r in v])), 3)} for k, v in sorted(groups.items())}
+    return out
+
+
+def throughput(n: int, seed: int, objects: list, config: SampleConfig = SampleConfig(),
+               grasps_per_object: int = 4) -> dict:
+    """Samples per second, imported meshes against procedural objects: n objects of each kind,
+    alternated, each prepared and then grasped grasps_per_object times (as `generate` does)."""
+    makers = {'real': SampleMaker(config, objects), 'procedural': SampleMaker(config)}
+    stats = GraspStats()
+    seconds = {'real': [], 'procedural': []}
+    made = {'real': 0, 'procedural': 0}
+    for i in range(n):
+        for kind in ('real', 'procedural') if i % 2 == 0 else ('procedural', 'real'):
+            spec = _spec(i, seed, len(objects) if kind == 'real' else 0)
+            start = time.perf_counter()
+            for g in range(grasps_per_object):
+                sample = makers[kind].make(spec, np.random.default_rng([seed, i, g]), stats)
+                made[kind] += sample is not None
+            seconds[kind].append((time.perf_counter() - start) / grasps_per_object)
+    out = {'objects_each': n, 'grasps_per_object': grasps_per_object}
+    for kind, values in seconds.items():
+        out[kind] = {'samples_per_s': round(made[kind] / (float(np.sum(values))
+                                                          * grasps_per_object), 3),
+                     'median_s_per_slot': round(float(np.median(values)), 3),
+                     'dropped': n * grasps_per_object - made[kind]}
+    out['real_over_procedural_time'] = round(float(np.sum(seconds['real'])
+                                                   / np.sum(seconds['procedural'])), 2)
     return out

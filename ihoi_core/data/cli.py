@@ -61,6 +61,12 @@ def register(subparsers) -> None:
     bench.add_argument('--n', type=int, default=100)
     bench.add_argument('--seed', type=int, default=0)
     bench.add_argument('--save-dir', default=None, help='write some image pairs here')
+    bench.add_argument('--objects', default=None,
+                       help='folder of meshes to grasp in turn instead of the procedural families')
+    bench.add_argument('--units', default='auto', choices=['auto', 'm', 'cm', 'mm', 'keep'])
+    bench.add_argument('--throughput', action='store_true',
+                       help='with --objects: seconds per sample, meshes against procedural '
+                            'objects alternated, n of each (MediaPipe included)')
     bench.set_defaults(func=_bench)
 
     demo = sub.add_parser('demo-image', help='render the 640x480 demo input and its truth JSON')
@@ -130,8 +136,19 @@ def _preview(args) -> int:
 
 
 def _bench(args) -> int:
-    from ihoi_core.data.bench import detection_rate
-    result = detection_rate(args.n, args.seed, out_dir=args.save_dir)
+    from ihoi_core.data.bench import detection_rate, throughput
+    from ihoi_core.data.mesh_import import ImportConfig, import_folder
+    objects = None
+    if args.objects:
+        objects, _ = import_folder(Path(args.objects), ImportConfig(units=args.units))
+        if not objects:
+            raise SystemExit(f'no usable mesh in {args.objects}')
+    if args.throughput:
+        if not objects:
+            raise SystemExit('--throughput needs --objects')
+        result = throughput(args.n, args.seed, objects)
+    else:
+        result = detection_rate(args.n, args.seed, out_dir=args.save_dir, objects=objects)
     print(json.dumps(result, indent=1))
     return 0
 
