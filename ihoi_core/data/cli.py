@@ -54,6 +54,8 @@ def register(subparsers) -> None:
     prev.add_argument('-o', '--output', required=True, help='PNG to write')
     prev.add_argument('--count', type=int, default=24)
     prev.add_argument('--seed', type=int, default=0)
+    prev.add_argument('--family', default=None,
+                      help="only samples of this family ('user': the imported meshes)")
     prev.set_defaults(func=_preview)
 
     bench = sub.add_parser('bench', help='MediaPipe detection rate on renders, with and without '
@@ -131,7 +133,8 @@ def _generate(args) -> int:
 
 def _preview(args) -> int:
     from ihoi_core.data.preview import write_preview
-    print(write_preview(Path(args.folder), Path(args.output), args.count, args.seed))
+    print(write_preview(Path(args.folder), Path(args.output), args.count, args.seed,
+                        args.family))
     return 0
 
 

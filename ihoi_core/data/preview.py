@@ -90,29 +90,40 @@ def depth_tiles(sample: GraspSample, seed: int = 0) -> np.ndarray:
     return np.concatenate(tiles, 1)
 
 
-def contact_sheet(folder: Path, count: int = 24, columns: int = 2, seed: int = 0) -> np.ndarray:
-    """Up to `count` random samples of the dataset in `folder`, as one BGR image."""
+def sample_label(sample: GraspSample) -> str:
+    """Family (or, for an imported mesh, its file stem), grasp type, and MP if MediaPipe saw it."""
+    name = str(sample.family)
+    if name == 'user':
+        name = str(sample.object_id).split('user_', 1)[-1]
+    return f'{name} {sample.grasp_type}' + (' MP' if bool(sample.mp_detected) else '')
+
+
+def contact_sheet(folder: Path, count: int = 24, columns: int = 2, seed: int = 0,
+                  family: str | None = None) -> np.ndarray:
+    """Up to `count` random samples of the dataset in `folder` (of one family, e.g. 'user' for
+    imported meshes, if given), as one BGR image."""
     shards = sorted(Path(folder).glob('shard_*.npz'))
     if not shards:
         raise SystemExit(f'no shards in {folder}')
     rng = np.random.default_rng(seed)
-    picks = rng.choice(len(shards), size=min(len(shards), count), replace=False)
+    picks = rng.permutation(len(shards))
     samples = []
-    per_shard = -(-count // len(picks))  # ceil: enough to fill the sheet
+    per_shard = -(-count // min(len(shards), count))  # ceil: enough to fill the sheet
     for k in picks:
-        shard = read_shard(shards[k])
+        shard = [s for s in read_shard(shards[k]) if family is None or str(s.family) == family]
         for i in rng.choice(len(shard), size=min(per_shard, len(shard)), replace=False):
             samples.append(shard[i])
         if len(samples) >= count:
             break
+    if not samples:
+        raise SystemExit(f'no {family} samples in {folder}')
     samples = samples[:count]
     tiles = []
     for s in samples:
         img = annotated(s)
         h = img.shape[0]
         pair = np.concatenate([img, second_view(s, h), depth_tiles(s, seed)], 1)
-        label = f'{s.family} {s.grasp_type}' + (' MP' if bool(s.mp_detected) else '')
-        cv2.putText(pair, label, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1,
+        cv2.putText(pair, sample_label(s), (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1,
                     cv2.LINE_AA)
         tiles.append(cv2.copyMakeBorder(pair, 2, 2, 2, 2, cv2.BORDER_CONSTANT, value=(0, 0, 0)))
     while len(tiles) % columns:
@@ -121,8 +132,9 @@ def contact_sheet(folder: Path, count: int = 24, columns: int = 2, seed: int = 0
     return np.concatenate(rows, 0)
 
 
-def write_preview(folder: Path, out_png: Path, count: int = 24, seed: int = 0) -> Path:
-    sheet = contact_sheet(folder, count, seed=seed)
+def write_preview(folder: Path, out_png: Path, count: int = 24, seed: int = 0,
+                  family: str | None = None) -> Path:
+    sheet = contact_sheet(folder, count, seed=seed, family=family)
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out_png), sheet)
