@@ -12,6 +12,7 @@ from ihoi_core.data.format import read_shard
 from ihoi_core.data.generate import GenerateConfig, generate
 from ihoi_core.data.mesh_import import ImportConfig, import_mesh
 from ihoi_core.data.plan import PlanConfig, object_specs, plan_fingerprint, split_counts
+from ihoi_core.data.preview import contact_sheet, sample_label
 from ihoi_core.data.real_meshes import (FetchConfig, Package, Part, RealMesh, attribution_text,
                                         fetch, heldout_names)
 from ihoi_core.data.sample import SampleConfig
@@ -151,8 +152,11 @@ def test_generated_training_split_never_uses_heldout_meshes(tmp_path):
         assert {str(s.object_id) for s in read_shard(tmp_path / 'data' / name)} <= \
             {'user_box', 'user_can'}
     for name in splits['heldout_real']['shards']:
-        assert {str(s.object_id) for s in read_shard(tmp_path / 'data' / name)} == \
-            {'heldout_user_ball'}
+        samples = read_shard(tmp_path / 'data' / name)
+        assert {str(s.object_id) for s in samples} == {'heldout_user_ball'}
+        assert sample_label(samples[0]).startswith('ball ')  # the sheet names the mesh
+    with pytest.raises(SystemExit, match='no cone samples'):
+        contact_sheet(tmp_path / 'data', count=2, family='cone')
     # The same mesh in both folders (by content, under another name) is refused.
     (heldout / 'box_again.ply').write_bytes((objects / 'box.ply').read_bytes())
     with pytest.raises(SystemExit, match='box_again.ply'):
