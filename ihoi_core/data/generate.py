@@ -12,6 +12,7 @@ interrupting and resuming (finished shards are skipped) gives the same bytes as 
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -218,7 +219,6 @@ def import_objects(config: GenerateConfig, verbose: bool = False) -> tuple[list,
 
 def shared_meshes(a: Path, b: Path) -> list[str]:
     """Mesh files of folder b whose name or bytes also occur in folder a."""
-    import hashlib
     names, digests = set(), set()
     for path in find_meshes(a):
         names.add(path.stem)
