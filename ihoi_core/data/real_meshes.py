@@ -163,12 +163,21 @@ def pip_download(package: Package, cache: Path) -> None:
 
 
 def _rotation(euler: tuple[float, float, float]) -> np.ndarray:
+    """A rotation about one axis (MuJoCo's intrinsic and scipy's extrinsic 'xyz' differ only
+    for more than one angle; the curated parts need one)."""
     from scipy.spatial.transform import Rotation
+    if sum(a != 0.0 for a in euler) > 1:
+        raise ValueError(f'one rotation angle at most, got {euler}')
     return Rotation.from_euler('xyz', euler).as_matrix()
 
 
 def assemble(files: PackageFiles, parts: tuple[Part, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """The object's parts placed in one frame: (vertices (V, 3) metres, faces (F, 3))."""
+    """The object's parts placed in one frame: (vertices (V, 3) metres, faces (F, 3)).
+
+    Parts are concatenated, not merged: where two overlap, distances inside near the hidden
+    faces come out too small (the sign stays right). The curated parts overlap only where the
+    mug's handle meets its wall.
+    """
     import trimesh
     vertices, faces, offset = [], [], 0
     for part in parts:
