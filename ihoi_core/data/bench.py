@@ -99,6 +99,8 @@ def summarize(rows: list[dict], seconds: float) -> dict:
     for r in rows:
         groups['viewpoint=' + r['viewpoint']].append(r)
         groups['grasp=' + r['grasp_type']].append(r)
+        if r['family'] == 'user':
+            groups['object=' + r['object']].append(r)
         size = 'box<0.25' if r['box_fraction'] < 0.25 else (
             'box<0.32' if r['box_fraction'] < 0.32 else 'box>=0.32')
         groups[size].append(r)

@@ -161,3 +161,19 @@ def test_generated_training_split_never_uses_heldout_meshes(tmp_path):
     (heldout / 'box_again.ply').write_bytes((objects / 'box.ply').read_bytes())
     with pytest.raises(SystemExit, match='box_again.ply'):
         generate(_tiny(tmp_path / 'data2', objects, heldout))
+
+
+def test_detection_summary_groups_imported_meshes_by_object():
+    from ihoi_core.data.bench import summarize
+    rows = [{'family': fam, 'object': obj, 'grasp_type': 'tripod', 'viewpoint': 'egocentric',
+             'box_fraction': 0.3, 'with_object': seen, 'with_object_right': seen,
+             'with_object_error_px': 3.0, 'without_object': True, 'without_object_right': True,
+             'without_object_error_px': 2.0}
+            for fam, obj, seen in [('user', 'user_can', True), ('user', 'user_can', False),
+                                   ('user', 'user_mug', True), ('box', 'box_00001', False)]]
+    out = summarize(rows, 1.0)
+    assert out['with_object'] == 0.5 and out['without_object'] == 1.0
+    assert out['by_group']['object=user_can'] == {'n': 2, 'with_object': 0.5,
+                                                  'without_object': 1.0}
+    assert out['by_group']['object=user_mug']['n'] == 1
+    assert not any(k.startswith('object=box') for k in out['by_group'])
