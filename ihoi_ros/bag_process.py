@@ -28,7 +28,7 @@ from pathlib import Path
 from ihoi_core.progress import progress_bar
 from ihoi_core.types import CameraIntrinsics, InputError
 from ihoi_ros.bag_io import STORAGES, BagError, BagMessage, BagReader, BagWriter, storage_of
-from ihoi_ros.depth_pairing import DepthPairer
+from ihoi_ros.depth_pairing import DepthPairer, stamp_ns
 from ihoi_ros.interface import OUTPUT_TOPICS, camera_info_topic_for
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
@@ -63,6 +63,13 @@ class BagProcessConfig:
     depth_topic: str = ''  # aligned depth Image topic (16UC1 mm, 32FC1 m); '' = RGB only
     depth_scale: float = 0.0  # metres per depth unit; 0 = by encoding
     depth_tolerance_s: float = 0.02  # largest stamp difference of a frame and its depth
+    # A part of the bag (ihoi batch's chunks): the images first_frame .. stop_frame - 1 (indices
+    # in the bag) and the other messages up to the next image; None = to the end. The
+    # lead_in_frames images before first_frame run through the pipeline unwritten, so that the
+    # state carried from frame to frame (Marker ids, tracks) starts as in a whole-bag run.
+    first_frame: int = 0
+    stop_frame: int | None = None
+    lead_in_frames: int = 0
 
     def __post_init__(self):
         if self.storage not in ('', *STORAGES):
@@ -393,8 +400,12 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
             path.rmdir()
         else:
             path.unlink()
+    total = topics[image_topic].count
+    if total is not None and (config.first_frame or config.stop_frame is not None):
+        total = max(min(total, config.stop_frame if config.stop_frame is not None else total)
+                    - config.first_frame, 0)
     summary = BagSummary(config.input, config.output, config.export_dir, image_topic, info_topic,
-                         frames_total=topics[image_topic].count)
+                         frames_total=total)
     summary.notes += [reader.recovery] if reader.recovery else []
     storage = config.storage or storage_of(Path(config.input)) or 'sqlite3'
     run = _Run(config, pipeline, summary, BagWriter(output, storage), on_frame, video_config)
@@ -402,9 +413,16 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
     start_s = time.monotonic()
     try:
         run.start(export_root)
+        images = 0  # image messages read so far
         for message in reader.messages():
             if message.topic.name == image_topic:
-                run.image(message)
+                if config.stop_frame is not None and images >= config.stop_frame:
+                    break  # the rest of the bag is another part's
+                if images >= config.first_frame:
+                    run.image(message)
+                else:
+                    run.before_first(message, config.first_frame - images)
+                images += 1
                 progress.set_postfix_str(f'{summary.with_hand} with a hand', refresh=False)
                 progress.update(summary.frames - progress.n)
             else:
@@ -412,7 +430,8 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
                     run.processor.camera_info(message)  # BagError when it does not deserialize
                 elif message.topic.name == config.depth_topic and run.processor.depth:
                     run.processor.depth.add(run.processor.deserialize(message))
-                run.copy(message)
+                if max(images - 1, 0) >= config.first_frame:  # after an image of this part
+                    run.copy(message)
         summary.status = 'complete'
     except BagError as error:
         summary.status, summary.error = 'partial', str(error)
@@ -475,10 +494,11 @@ class _Run:
         self._marker_ids = messages.marker_ids
         self.copy(message)
         self._write_results(messages, message.timestamp_ns)
+        frame = self.config.first_frame + summary.frames  # the image's index in the bag
         if self.exporter is not None:
-            self.exporter.write(summary.frames, message, msg.header, result, overlay)
+            self.exporter.write(frame, message, msg.header, result, overlay)
         if self.on_frame is not None:
-            self.on_frame(summary.frames, message, msg.header, result)
+            self.on_frame(frame, message, msg.header, result)
         summary.frames += 1
         summary.with_hand += messages.joint_state is not None
         summary.with_object += result.object_mesh is not None
@@ -488,6 +508,28 @@ class _Run:
                 summary.notes.append(f'frame {summary.frames}: {problem} (noted once)')
         summary.pipeline_ms.append(float(result.timings_ms.get('total', 0.0)))
         summary.frame_ms.append((time.perf_counter() - start_s) * 1e3)
+
+    def before_first(self, message: BagMessage, frames_to_first: int) -> None:
+        """An image before the part's first frame: nothing is written. Its depth image is
+        paired as in a whole-bag run; within the lead-in it also runs through the pipeline,
+        for the Marker ids and the tracks it leaves to the next frame."""
+        from ihoi_ros.result_messages import result_messages
+        processor = self.processor
+        if frames_to_first > self.config.lead_in_frames:
+            if processor.depth is not None:
+                try:
+                    processor.depth.take(stamp_ns(processor.deserialize(message).header))
+                except InputError:
+                    pass
+            return
+        msg = processor.deserialize(message)
+        try:
+            _, result = processor.run(msg, message.topic.msgtype)
+        except InputError:
+            self._marker_ids = 1  # as a skipped bad frame leaves them
+            return
+        self._marker_ids = result_messages(msg.header, result, None,
+                                           self._marker_ids).marker_ids
 
     def _bad_frame(self, message: BagMessage, header, error: InputError) -> None:
         """Stop (BagError), or skip with DELETE markers so each frame still has its Marker."""
@@ -506,10 +548,11 @@ class _Run:
                 self.writer.write(f'/{self.config.node_name}/{suffix}', message.timestamp_ns,
                                   delete_marker_bytes(header, ns, marker_id))
         self._marker_ids = 1
+        frame = self.config.first_frame + summary.frames
         if self.exporter is not None:
-            self.exporter.write(summary.frames, message, header, None, None)
+            self.exporter.write(frame, message, header, None, None)
         if self.on_frame is not None:
-            self.on_frame(summary.frames, message, header, None)
+            self.on_frame(frame, message, header, None)
         summary.bad_frames += 1
         summary.frames += 1
 
@@ -543,9 +586,13 @@ class _Run:
         summary.notes += [f'CameraInfo ignored: {problem} (frames used the last usable one, else '
                           '--fx/--fy/--cx/--cy or the default intrinsics)'
                           for problem in self.processor.camera_info_problems]
-        self.writer.close({BAG_MARKER[0]: BAG_MARKER[1], 'ihoi.input': str(self.config.input),
-                           'ihoi.status': summary.status, 'ihoi.error': summary.error,
-                           'ihoi.frames': str(summary.frames),
-                           'ihoi.frames_with_hand': str(summary.with_hand)})
+        self.writer.close(output_bag_metadata(self.config.input, summary))
         if self.exporter is not None:
             self.exporter.finish(summary)
+
+
+def output_bag_metadata(input_bag: str, summary: BagSummary) -> dict[str, str]:
+    """The custom_data of an output bag's metadata.yaml: BAG_MARKER and the run's outcome."""
+    return {BAG_MARKER[0]: BAG_MARKER[1], 'ihoi.input': str(input_bag),
+            'ihoi.status': summary.status, 'ihoi.error': summary.error,
+            'ihoi.frames': str(summary.frames), 'ihoi.frames_with_hand': str(summary.with_hand)}
