@@ -24,10 +24,13 @@ KEYPOINTS = len(KEYPOINT_NAMES)  # 21
 # name -> (pyarrow type name, list size or 0, description); the table's one declaration.
 COLUMNS = {
     'bag': ('string', 0, 'the bag\'s name in the dataset (bags/<bag>/)'),
+    'chunk': ('int32', 0, 'the part of the bag (batch task) that made the row, from 0; track '
+              'ids are per bag and chunk'),
     'frame': ('int32', 0, 'index of the image message in its bag, from 0'),
     'stamp_ns': ('int64', 0, 'the image header stamp, nanoseconds'),
     'bag_time_ns': ('int64', 0, 'the image\'s receive time in the bag, nanoseconds'),
     'hand_index': ('int16', 0, 'index of the hand in the frame (largest first); -1 = no hand'),
+    'track_id': ('int32', 0, 'the hand\'s id over the frames (--tracks); null = no tracks'),
     'side': ('string', 0, "'right' or 'left' (normal, non-mirrored camera); null = no hand"),
     'score': ('float32', 0, 'MediaPipe\'s handedness confidence, 0..1'),
     'joint_angles': ('float32', JOINTS, 'axis-angle per joint, MANO order, radians (names in '
@@ -38,6 +41,9 @@ COLUMNS = {
     'keypoints_2d': ('float32', KEYPOINTS * 2, 'detected keypoints (u, v) x 21, pixels'),
     'scale': ('float32', 0, 'hand size factor of the hand model (1.0 = 18.6 cm)'),
     'reprojection_error_px': ('float32', 0, 'mean image distance, fitted vs detected keypoints'),
+    'depth_status': ('string', 0, "the frame's depth image: 'none' (no depth topic), 'ok', or "
+                     'why it was refused (the frame ran RGB-only)'),
+    'depth_used': ('bool_', 0, 'the depth image placed this hand'),
     'object_status': ('string', 0, "'ok', why the hand has no object, or 'not chosen'"),
     'object_mesh': ('string', 0, 'the hand\'s object mesh, relative to the table\'s root; null '
                     '= none'),
@@ -46,13 +52,16 @@ COLUMNS = {
 
 
 def frame_rows(bag: str, frame: int, stamp_ns: int, bag_time_ns: int,
-               result: PipelineResult | None, mesh_folder: str, mesh_format: str) -> list[dict]:
+               result: PipelineResult | None, mesh_folder: str, mesh_format: str,
+               chunk: int = 0) -> list[dict]:
     """The rows of one frame; `result` None (a skipped bad frame) gives the no-hand row.
 
     `mesh_folder`: where this frame's meshes were written (export.write_result_meshes names),
     relative to the table's root; an object or hand mesh column is that folder's file or null.
     """
-    base = {'bag': bag, 'frame': frame, 'stamp_ns': stamp_ns, 'bag_time_ns': bag_time_ns}
+    base = {'bag': bag, 'chunk': chunk, 'frame': frame, 'stamp_ns': stamp_ns,
+            'bag_time_ns': bag_time_ns,
+            'depth_status': result.depth_status if result is not None else None}
     hands = result.hands if result is not None else []
     if not hands:
         return [{**base, 'hand_index': NO_HAND}]
@@ -63,7 +72,8 @@ def frame_rows(bag: str, frame: int, stamp_ns: int, bag_time_ns: int,
         item = result.objects[rank] if rank is not None else None
         suffix = f'_{rank}' if rank else ''
         rows.append({
-            **base, 'hand_index': index, 'side': hand.handedness, 'score': hand.score,
+            **base, 'hand_index': index, 'track_id': hand.track_id, 'side': hand.handedness,
+            'score': hand.score, 'depth_used': hand.depth_used,
             'joint_angles': np.asarray(hand.articulation, np.float32).reshape(-1),
             'c_T_w': np.asarray(hand.c_T_w, np.float32).reshape(-1),
             'keypoints_3d': np.asarray(hand.c_keypoints, np.float32).reshape(-1),

@@ -505,7 +505,7 @@ class _Run:
         for problem in result.problems:  # a hand's object that failed: each kind noted once
             if problem not in self._problems_seen:
                 self._problems_seen.add(problem)
-                summary.notes.append(f'frame {summary.frames}: {problem} (noted once)')
+                summary.notes.append(f'frame {frame + 1}: {problem} (noted once)')
         summary.pipeline_ms.append(float(result.timings_ms.get('total', 0.0)))
         summary.frame_ms.append((time.perf_counter() - start_s) * 1e3)
 
@@ -536,7 +536,8 @@ class _Run:
         from ihoi_ros.result_messages import (HAND_MARKER_NS, OBJECT_MARKER_NS,
                                               delete_marker_bytes, used_marker_ids)
         summary = self.summary
-        what = (f'frame {summary.frames + 1} (message {message.index + 1}, '
+        what = (f'frame {self.config.first_frame + summary.frames + 1} (message '
+                f'{message.index + 1}, '
                 f'{message.topic.name} stamp {header.stamp.sec}.{header.stamp.nanosec:09d}): '
                 f'{error}')
         if not self.config.skip_bad_frames:

@@ -23,12 +23,6 @@ def _add_bag_parser(sub) -> None:
     p.add_argument('input', help='rosbag2 folder, or a .db3 / .mcap file')
     p.add_argument('-o', '--output', required=True, help='rosbag2 folder to create')
     add_bag_io_args(p)
-    p.add_argument('--depth-topic', default='',
-                   help="aligned depth Image topic (16UC1 mm, 32FC1 m); '' = RGB only")
-    p.add_argument('--depth-scale', type=float, default=0.0,
-                   help='metres per depth unit (0: by encoding)')
-    p.add_argument('--depth-tolerance-s', type=float, default=0.02,
-                   help='largest stamp difference between a frame and its depth image')
     p.add_argument('--export', default='', metavar='DIR',
                    help='also write per-frame files: meshes, result.json, overlay.png')
     p.add_argument('--no-debug-image', action='store_true',
@@ -42,8 +36,8 @@ def _add_bag_parser(sub) -> None:
 
 
 def add_bag_io_args(parser: argparse.ArgumentParser) -> None:
-    """The flags `ihoi bag` and `ihoi batch` share: which topics, the meshes' format, the output
-    storage and topic names, and what a frame that cannot be decoded does."""
+    """The flags `ihoi bag` and `ihoi batch` share: which topics (depth included), the meshes'
+    format, the output storage and topic names, and what a frame that cannot be decoded does."""
     parser.add_argument('--image-topic', default='',
                         help="Image or CompressedImage topic (default: the bag's only one)")
     parser.add_argument('--camera-info-topic', default=None,
@@ -57,6 +51,12 @@ def add_bag_io_args(parser: argparse.ArgumentParser) -> None:
                         help="output topics are /<node-name>/..., like the live node's")
     parser.add_argument('--skip-bad-frames', action='store_true',
                         help='skip frames that cannot be decoded instead of ending the bag')
+    parser.add_argument('--depth-topic', default='',
+                        help="aligned depth Image topic (16UC1 mm, 32FC1 m); '' = RGB only")
+    parser.add_argument('--depth-scale', type=float, default=0.0,
+                        help='metres per depth unit (0: by encoding)')
+    parser.add_argument('--depth-tolerance-s', type=float, default=0.02,
+                        help='largest stamp difference between a frame and its depth image')
 
 
 def _add_play_parser(sub) -> None:

@@ -169,9 +169,10 @@ def test_three_bags_one_damaged_one_without_images_on_two_workers(tmp_path, ray_
             assert row['stamp_ns'] == stamp[0] * 10**9 + stamp[1]
             assert row['bag_time_ns'] == written[key][frame]['bag_ns']
             if k == NO_HAND:
+                assert (row['chunk'], row['depth_status']) == (0, 'none')
                 assert all(row[column] is None for column in COLUMNS
-                           if column not in ('bag', 'frame', 'stamp_ns', 'bag_time_ns',
-                                             'hand_index'))
+                           if column not in ('bag', 'chunk', 'frame', 'stamp_ns',
+                                             'bag_time_ns', 'hand_index', 'depth_status'))
                 continue
             hand = hand_values(values[frame], k)
             assert row['side'] == hand['side']
