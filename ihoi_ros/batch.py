@@ -721,9 +721,9 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=cmd_batch)
 
 
-def cmd_batch(args) -> int:
-    from ihoi_core.cli import pipeline_settings
-    values = dict(
+def batch_config(args) -> BatchConfig:
+    """The BatchConfig of parsed `ihoi batch` flags (BatchInputError for bad values)."""
+    return BatchConfig(
         inputs=tuple(args.inputs), output=args.output, workers=args.workers,
         address=args.address, image_topic=args.image_topic,
         camera_info_topic=args.camera_info_topic, node_name=args.node_name,
@@ -732,9 +732,12 @@ def cmd_batch(args) -> int:
         cx=args.cx or 0.0, cy=args.cy or 0.0, depth_topic=args.depth_topic,
         depth_scale=args.depth_scale, depth_tolerance_s=args.depth_tolerance_s,
         chunk_frames=args.chunk_frames, chunk_lead_in=args.chunk_lead_in)
+
+
+def cmd_batch(args) -> int:
+    from ihoi_core.cli import pipeline_settings
     try:
-        config = BatchConfig(**values)
-        result = run_batch(config, PipelineFactory(pipeline_settings(args)))
+        result = run_batch(batch_config(args), PipelineFactory(pipeline_settings(args)))
     except BatchInputError as error:
         print(f'ihoi batch: error: {error}', file=sys.stderr)
         return 2

@@ -3,10 +3,17 @@
 Writes `--bags` demo sequences (make_demo_sequence.py, each with its own camera motion, zoom and
 blurred frames), then runs the batch on all of them with each worker count in turn, alternating
 the counts per repeat so that a contended machine slows each equally. Prints, per run, frames/s
-over the whole command (Ray start and the model load included) and the workers' peak memory;
-then the mean frames/s per worker count and the ratio to the first.
+over the whole command (Ray start and the model load included), from the first bag's start to
+the last bag's end, and the same less the longest model load (the workers load at once); the CPU
+s per frame without the model loads, and the workers' peak memory; then the medians per worker
+count and their ratio to the first.
+
+`--ceiling` measures instead what the machine gives at best: the same single-threaded work (a
+torch MLP, numpy on a 1 MiB grid, the pipeline itself on the sample image) in 1 and 2
+concurrent processes, no Ray, alternating per repeat.
 
     python -m ihoi_ros.batch_bench --bags 20 --frames 6 --workers 1 2 --repeats 2
+    python -m ihoi_ros.batch_bench --ceiling mlp numpy pipeline --workers 1 2 --repeats 4
 """
 from __future__ import annotations
 
@@ -51,7 +58,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--repeats', type=int, default=2)
     parser.add_argument('--checkpoint', default='', help="'none' = hands only")
     parser.add_argument('--json', default='', help='also write the runs to this file')
+    parser.add_argument('--ceiling', nargs='+', default=[], choices=CEILING_WORKLOADS,
+                        help='measure these workloads in --workers concurrent processes instead')
+    parser.add_argument('--units', type=int, default=20,
+                        help='--ceiling: units of work per process and run')
     args = parser.parse_args(argv)
+    if args.ceiling:
+        runs = ceiling(args.ceiling, args.workers, args.units, args.repeats)
+        if args.json:
+            Path(args.json).write_text(json.dumps({'args': vars(args), 'runs': runs}, indent=1))
+        return 0
     width, height = (int(v) for v in args.size.lower().split('x'))
     root = Path(tempfile.mkdtemp(prefix='ihoi_batch_bench_'))
     runs = []
@@ -72,17 +88,24 @@ def main(argv: list[str] | None = None) -> int:
                 span_s = (max(r['ended_unix_s'] for r in result.records)
                           - min(r['started_unix_s'] for r in result.records))
                 loads = [r['model_load_s'] for r in result.records if r['model_load_s']]
+                load_cpu_s = sum(r['model_load_cpu_s'] for r in result.records)
+                loaded_span_s = span_s - max(loads, default=0.0)
                 run = {'workers': workers, 'repeat': repeat, 'frames': frames,
                        'with_object': sum(r.get('with_object', 0) for r in result.records),
                        'wall_s': round(result.wall_s, 2),
                        'frames_per_s': round(frames / result.wall_s, 3),
                        'tasks_s': round(span_s, 2),
                        'tasks_frames_per_s': round(frames / span_s, 3),
+                       'loaded_frames_per_s': round(frames / loaded_span_s, 3),
                        'model_loads': len(loads), 'model_load_s': max(loads, default=0.0),
                        # cores the workers kept busy between the first bag's start and the end
                        'cores_busy': round(sum(r['cpu_s'] for r in result.records) / span_s, 2),
                        'cpu_s_per_frame': round(sum(r['cpu_s'] for r in result.records)
                                                 / max(frames, 1), 3),
+                       'model_load_cpu_s': round(load_cpu_s, 2),
+                       'cpu_s_per_frame_without_load': round(
+                           (sum(r['cpu_s'] for r in result.records) - load_cpu_s)
+                           / max(frames, 1), 3),
                        'worker_peak_rss_mib': peak,
                        'failed': result.count('failed')}
                 runs.append(run)
@@ -90,20 +113,117 @@ def main(argv: list[str] | None = None) -> int:
                 shutil.rmtree(output)
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    means = {}
-    for key in ('frames_per_s', 'tasks_frames_per_s'):
-        means[key] = {w: statistics.mean(r[key] for r in runs if r['workers'] == w)
-                      for w in args.workers}
+    medians = {key: {w: statistics.median(r[key] for r in runs if r['workers'] == w)
+                     for w in args.workers}
+               for key in ('frames_per_s', 'tasks_frames_per_s', 'loaded_frames_per_s',
+                           'cpu_s_per_frame_without_load')}
     first = args.workers[0]
     for workers in args.workers:
-        whole, tasks = means['frames_per_s'][workers], means['tasks_frames_per_s'][workers]
-        print(f'{workers} worker(s): {whole:.2f} frames/s over the command '
-              f'(x{whole / means["frames_per_s"][first]:.2f}), {tasks:.2f} frames/s from the '
-              f'first bag to the last (x{tasks / means["tasks_frames_per_s"][first]:.2f})')
+        ratio = {key: f'{values[workers]:.2f} (x{values[workers] / values[first]:.2f})'
+                 for key, values in medians.items()}
+        print(f'{workers} worker(s), medians: {ratio["frames_per_s"]} frames/s over the '
+              f'command, {ratio["tasks_frames_per_s"]} from the first bag to the last, '
+              f'{ratio["loaded_frames_per_s"]} without the model load; '
+              f'{ratio["cpu_s_per_frame_without_load"]} CPU s per frame', flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps({'args': vars(args), 'runs': runs,
-                                               'means': means}, indent=1))
+                                               'medians': medians}, indent=1))
     return 0
+
+
+# ---------------------------------------------------------------- the machine's ceiling
+
+CEILING_WORKLOADS = ('mlp', 'numpy', 'pipeline')
+
+
+def _mlp_unit():
+    """A torch MLP forward, one thread: the object network's kind of work."""
+    import torch
+    torch.set_num_threads(1)
+    generator = torch.Generator().manual_seed(0)
+    layers = torch.nn.Sequential(*[module for _ in range(4) for module in
+                                   (torch.nn.Linear(256, 256), torch.nn.ReLU())]).eval()
+    points = torch.rand(4096, 256, generator=generator)
+
+    def unit():
+        with torch.no_grad():
+            layers(points)
+    return unit
+
+
+def _numpy_unit():
+    """numpy on a 64^3 float32 grid (1 MiB, like the meshing grid): arithmetic and a sort."""
+    import numpy as np
+    grid = np.random.default_rng(0).random((64, 64, 64), np.float32)
+
+    def unit():
+        for _ in range(4):
+            np.sort(np.sqrt(grid * grid + 0.5) - grid, axis=None)
+    return unit
+
+
+def _pipeline_unit():
+    """One frame of ihoi_core's pipeline (default settings, objects on) on the sample image."""
+    from ihoi_core.image_io import read_image_rgb
+    from ihoi_core.settings import PipelineSettings, build_pipeline
+    from ihoi_ros.make_demo_sequence import SAMPLE_IMAGE, sidecar_intrinsics
+    pipeline = build_pipeline(PipelineSettings())
+    image = read_image_rgb(str(SAMPLE_IMAGE))
+    intrinsics = sidecar_intrinsics(str(SAMPLE_IMAGE))
+    pipeline(image, intrinsics)
+    return lambda: pipeline(image, intrinsics)
+
+
+def _ceiling_process(workload: str, units: int, barrier, results) -> None:
+    """Build the workload, wait for the others, run `units` of it; report wall and CPU s."""
+    import time
+    unit = {'mlp': _mlp_unit, 'numpy': _numpy_unit, 'pipeline': _pipeline_unit}[workload]()
+    unit()  # warm
+    barrier.wait()
+    start_s, start_cpu_s = time.perf_counter(), time.process_time()
+    for _ in range(units):
+        unit()
+    results.put((time.perf_counter() - start_s, time.process_time() - start_cpu_s))
+
+
+def ceiling(workloads, processes: list[int], units: int, repeats: int) -> list[dict]:
+    """Each workload in 1, 2, ... concurrent single-threaded processes (alternating per repeat):
+    per run the throughput (units/s, all processes) and the CPU s per unit."""
+    import multiprocessing
+    context = multiprocessing.get_context('spawn')
+    runs = []
+    for workload in workloads:
+        for repeat in range(repeats):
+            for count in processes if repeat % 2 == 0 else processes[::-1]:
+                barrier, results = context.Barrier(count), context.Queue()
+                workers = [context.Process(target=_ceiling_process,
+                                           args=(workload, units, barrier, results))
+                           for _ in range(count)]
+                for worker in workers:
+                    worker.start()
+                measured = [results.get(timeout=600) for _ in workers]
+                for worker in workers:
+                    worker.join()
+                wall_s = max(wall for wall, _ in measured)
+                run = {'workload': workload, 'processes': count, 'repeat': repeat,
+                       'units_per_s': round(count * units / wall_s, 3),
+                       'cpu_s_per_unit': round(sum(cpu for _, cpu in measured)
+                                               / (count * units), 4)}
+                runs.append(run)
+                print(json.dumps(run), flush=True)
+    for workload in workloads:
+        rate = {count: statistics.median(r['units_per_s'] for r in runs
+                                         if r['workload'] == workload
+                                         and r['processes'] == count) for count in processes}
+        cpu = {count: statistics.median(r['cpu_s_per_unit'] for r in runs
+                                        if r['workload'] == workload
+                                        and r['processes'] == count) for count in processes}
+        first = processes[0]
+        print(f'{workload}: ' + '; '.join(
+            f'{count} process(es) {rate[count]:.2f} units/s (x{rate[count] / rate[first]:.2f}), '
+            f'{cpu[count] * 1e3:.1f} ms CPU per unit (x{cpu[count] / cpu[first]:.2f})'
+            for count in processes), flush=True)
+    return runs
 
 
 if __name__ == '__main__':
