@@ -15,21 +15,23 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Image
 
 from test_bag import IMAGE_TOPIC, SIZE, read_bag, write_input_bag
-from test_batch import CountedHands, frames, ray_env, read_rows  # noqa: F401 (a fixture)
+from test_batch import FACES, CountedHands, frames, ray_env, read_rows  # noqa: F401 (a fixture)
+from ihoi_core.types import HandObject, ObjectMesh
 from ihoi_core.video import VideoConfig
 from ihoi_ros.bag_io import BagWriter
 from ihoi_ros.batch import BatchConfig, bag_name, batch_config, run_batch
 from ihoi_ros.cli import full_parser
 
 DEPTH_TOPIC = '/cam/aligned_depth_to_color/image_raw'
-# hands per frame 1, 0, 2 | 1, 0, 2 | 1: each chunk of 3 starts after a frame with 2 hands, so
-# its first frame must DELETE the Marker of the second hand, as in a whole-bag run
+# hands (and objects) per frame 1, 0, 2 | 1, 0, 2 | 1: each chunk of 3 starts after a frame
+# with 2 objects, so its first frame must DELETE the Marker 1, as in a whole-bag run
 VALUES = [150, 0, 250, 120, 20, 251, 151]
 POISON = 20  # the value the poisoned stand-in fails on (frame 4, in chunk 1)
 
 
 class LoggedHands(CountedHands):
-    """CountedHands that logs each frame's value, may fail on one, and reports its depth."""
+    """CountedHands with an object for every hand, which logs each frame's value, may fail on
+    one, and reports its depth."""
 
     def __init__(self, calls: str, poison_file: str):
         super().__init__()
@@ -41,6 +43,8 @@ class LoggedHands(CountedHands):
         if v == POISON and self.poison_file is not None and self.poison_file.exists():
             raise RuntimeError('poisoned frame')
         result = super().__call__(image_rgb, intrinsics)
+        result.objects = [HandObject(hand, ObjectMesh(hand.c_mesh_vertices + 0.01, FACES), 'ok')
+                          for hand in result.hands]
         if depth is not None:  # the depth the worker paired and scaled, at the first pixel
             result.depth_status = f'{float(depth.depth_m[0, 0]):.3f}'
             for hand in result.hands:
