@@ -8,16 +8,21 @@ the last bag's end, and the same less the longest model load (the workers load a
 s per frame without the model loads, and the workers' peak memory; then the medians per worker
 count and their ratio to the first.
 
+`--sample-threads S` also prints per run where the CPU went from S seconds on: each Ray
+process's cores and each busy worker's busiest threads (from /proc).
+
 `--ceiling` measures instead what the machine gives at best: the same single-threaded work (a
 torch MLP, numpy on a 1 MiB grid, the pipeline itself on the sample image) in 1 and 2
 concurrent processes, no Ray, alternating per repeat.
 
     python -m ihoi_ros.batch_bench --bags 20 --frames 6 --workers 1 2 --repeats 2
+    python -m ihoi_ros.batch_bench --bags 10 --frames 6 --workers 2 --repeats 1 --sample-threads 10
     python -m ihoi_ros.batch_bench --ceiling mlp numpy pipeline --workers 1 2 --repeats 4
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -58,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--repeats', type=int, default=2)
     parser.add_argument('--checkpoint', default='', help="'none' = hands only")
     parser.add_argument('--json', default='', help='also write the runs to this file')
+    parser.add_argument('--sample-threads', type=float, default=0.0, metavar='S',
+                        help='also print, per run, the CPU of every Ray process and of the '
+                        "workers' threads, from S seconds after the start (0 = off)")
     parser.add_argument('--ceiling', nargs='+', default=[], choices=CEILING_WORKLOADS,
                         help='measure these workloads in --workers concurrent processes instead')
     parser.add_argument('--units', type=int, default=20,
@@ -79,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
             order = args.workers if repeat % 2 == 0 else args.workers[::-1]
             for workers in order:
                 output = root / f'out_{repeat}_{workers}'
-                with open(os.devnull, 'w') as quiet:
+                sampler = ProcessSampler(args.sample_threads) if args.sample_threads else None
+                with open(os.devnull, 'w') as quiet, sampler or contextlib.nullcontext():
                     result = run_batch(replace(base, output=str(output), workers=workers),
                                        factory, stream=quiet)
                 frames = sum(record.get('frames', 0) for record in result.records)
@@ -110,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
                        'failed': result.count('failed')}
                 runs.append(run)
                 print(json.dumps(run), flush=True)
+                if args.sample_threads:
+                    print(sampler.report(), flush=True)
                 shutil.rmtree(output)
     finally:
         shutil.rmtree(root, ignore_errors=True)
@@ -129,6 +140,98 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json).write_text(json.dumps({'args': vars(args), 'runs': runs,
                                                'medians': medians}, indent=1))
     return 0
+
+
+# ---------------------------------------------------------------- where the CPU goes
+
+class ProcessSampler:
+    """Samples, every half second, the CPU time of each process below this one (Ray's and its
+    workers') and of each of their threads, from /proc (Linux)."""
+
+    def __init__(self, after_s: float):
+        import threading
+        self.after_s = after_s  # the steady part: from this long after the start
+        self.first, self.last = {}, {}  # pid -> (seconds, command, cpu s, {tid: (name, cpu s)})
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._done.set()
+        self._thread.join()
+
+    def _run(self):
+        import time
+        start_s = time.monotonic()
+        while not self._done.wait(0.5):
+            now_s = time.monotonic() - start_s
+            for pid in _descendants(os.getpid()):
+                try:
+                    sample = (now_s, *_process_cpu(pid))
+                except OSError:  # ended meanwhile
+                    continue
+                if now_s >= self.after_s:
+                    self.first.setdefault(pid, sample)
+                self.last[pid] = sample
+
+    def report(self) -> str:
+        """Per process its cores over the steady part; per busy worker its busiest threads."""
+        lines = []
+        for pid in sorted(self.first, key=lambda p: self.first[p][2] - self.last[p][2]):
+            (start_s, command, start_cpu, threads_a), (end_s, _, end_cpu, threads_b) = (
+                self.first[pid], self.last[pid])
+            span_s = max(end_s - start_s, 1e-9)
+            lines.append(f'{pid:>8} {(end_cpu - start_cpu) / span_s:6.3f} cores over '
+                         f'{span_s:5.1f} s, {len(threads_b):3d} threads  {command[:60]}')
+            if command.startswith('ray::') and end_cpu - start_cpu > 0.5:
+                used = {tid: cpu - threads_a.get(tid, ('', 0.0))[1]
+                        for tid, (_, cpu) in threads_b.items()}
+                for tid in sorted(used, key=used.get, reverse=True)[:4]:
+                    lines.append(f'{"":>10} thread {threads_b[tid][0]:<16} '
+                                 f'{used[tid] / span_s:6.3f} cores')
+                lines.append(f'{"":>10} the other {len(used) - 4} threads '
+                             f'{sum(sorted(used.values())[:-4]) / span_s:6.3f} cores')
+        return '\n'.join(lines)
+
+
+def _descendants(root: int) -> list[int]:
+    children = {}
+    for entry in Path('/proc').iterdir():
+        if entry.name.isdigit():
+            try:
+                parent = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+            except OSError:
+                continue
+            children.setdefault(parent, []).append(int(entry.name))
+    found, todo = [], [root]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def _process_cpu(pid: int) -> tuple[str, float, dict]:
+    """(command line, CPU s, {thread id: (name, CPU s)}) of a process."""
+    tick = os.sysconf('SC_CLK_TCK')
+    folder = Path(f'/proc/{pid}')
+
+    def cpu_s(stat_path: Path) -> float:
+        fields = stat_path.read_text().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+
+    command = (folder / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+    threads = {}
+    for task in (folder / 'task').iterdir():
+        try:
+            threads[int(task.name)] = ((task / 'comm').read_text().strip(),
+                                       cpu_s(task / 'stat'))
+        except OSError:
+            continue
+    return command.strip(), cpu_s(folder / 'stat'), threads
 
 
 # ---------------------------------------------------------------- the machine's ceiling
