@@ -529,6 +529,8 @@ def _process(job: dict, pipeline, video_config, config: BatchConfig, bag_dir: Pa
     bag_dir.mkdir(parents=True, exist_ok=True)
     for name in (DONE_RECORD, 'frames.parquet', BAG_SUMMARY):  # a failed attempt's
         (bag_dir / name).unlink(missing_ok=True)
+    if job['chunks'] == 1:  # the chunks of an earlier run with --chunk-frames
+        shutil.rmtree(bag_dir / 'chunks', ignore_errors=True)
     rows = []
     relative = f'bags/{job["bag"]}/frames'  # where the meshes are once the chunks are merged
 
