@@ -269,25 +269,9 @@ class _BagPlan:
         return output / 'bags' / self.job['bag'] / 'chunks' / f'{chunk:04d}'
 
 
-def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
-    """Process every bag of `config.inputs` that an earlier run did not finish, on Ray.
-
-    `factory`: a frozen, picklable callable that builds the pipeline in a worker (default:
-    PipelineFactory() with default settings); its `video_config()`, if it has one, gives the
-    track ids, smoothing and fusion over each bag's frames. Raises BatchInputError before any
-    work.
-    """
-    import ray
-
-    from ihoi_core.progress import progress_bar
-    factory = factory if factory is not None else PipelineFactory()
-    stream = sys.stderr if stream is None else stream
-    output = Path(config.output)
-    bags = find_bags(config.inputs, exclude=output)
-    open_output(output)
-    stop_request = output / STOP_REQUEST
-    stop_request.unlink(missing_ok=True)  # left by a run that died while stopping
-    result = BatchResult(str(output))
+def _plan(bags: list[Path], config: BatchConfig, output: Path, result: BatchResult):
+    """(plans by bag name, chunk jobs to run, names of bags whose chunks only need joining) for
+    the bags an earlier run did not finish; the finished ones' records go into `result`."""
     plans, jobs, merges = {}, [], []
     for bag in bags:
         name = bag_name(bag)
@@ -309,6 +293,29 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
                 jobs.append(job)
         if len(plan.records) == len(chunks):
             merges.append(name)
+    return plans, jobs, merges
+
+
+def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
+    """Process every bag of `config.inputs` that an earlier run did not finish, on Ray.
+
+    `factory`: a frozen, picklable callable that builds the pipeline in a worker (default:
+    PipelineFactory() with default settings); its `video_config()`, if it has one, gives the
+    track ids, smoothing and fusion over each bag's frames. Raises BatchInputError before any
+    work.
+    """
+    import ray
+
+    from ihoi_core.progress import progress_bar
+    factory = factory if factory is not None else PipelineFactory()
+    stream = sys.stderr if stream is None else stream
+    output = Path(config.output)
+    bags = find_bags(config.inputs, exclude=output)
+    open_output(output)
+    stop_request = output / STOP_REQUEST
+    stop_request.unlink(missing_ok=True)  # left by a run that died while stopping
+    result = BatchResult(str(output))
+    plans, jobs, merges = _plan(bags, config, output, result)
     start_s = time.monotonic()
     # a local Ray's logs and sockets: a folder of ours under /tmp (Ray's socket paths are short)
     temp_dir = tempfile.mkdtemp(prefix='ihoi_ray_', dir='/tmp') \
@@ -330,27 +337,11 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
             for ref in ready:
                 job = pending.pop(ref)
-                record = _collect(ref, job, output, plans)
-                plan = plans[job['bag']]
-                if job.get('merge') or len(plan.chunks) == 1:
-                    result.records.append(record)
-                    del plans[job['bag']]
-                    progress.update(1)
-                else:
-                    plan.records[job['chunk']] = record
-                if not job.get('merge'):
-                    frames += record.get('frames', 0)
-                if job['bag'] in plans and len(plan.records) == len(plan.chunks):
-                    failed = _failed_chunk(plan)
-                    if failed is None:
-                        pending[merge.remote(plan.job, plan.chunks, config)] = {
-                            **plan.job, 'merge': True}
-                    else:  # a rerun redoes that chunk and merges
-                        result.records.append(_write_record(output / 'bags' / job['bag'], {
-                            **plan.job, 'status': 'failed', 'chunks': len(plan.chunks),
-                            'error': f'chunk {failed["chunk"]}: {failed.get("error", "")}'}))
-                        del plans[job['bag']]
-                        progress.update(1)
+                frames += _ended(job, _collect(ref, job, output, plans), plans, result, output,
+                                 lambda plan: pending.setdefault(
+                                     merge.remote(plan.job, plan.chunks, config),
+                                     {**plan.job, 'merge': True}))
+                progress.update(len(result.records) - progress.n)
             elapsed = time.monotonic() - start_s
             progress.set_postfix_str(f'{frames} frames, {frames / max(elapsed, 1e-9):.1f} '
                                      f'frames/s, {result.count("failed")} failed', refresh=False)
@@ -358,8 +349,7 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
         result.interrupted = True
         stop_request.touch()
         for job, record in _stop(pending):
-            if job['bag'] in plans and not job.get('merge'):
-                plans[job['bag']].records[job['chunk']] = record
+            _ended(job, record, plans, result, output, lambda plan: None)
     finally:
         progress.close()
         stop_request.unlink(missing_ok=True)
@@ -378,6 +368,33 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
     result.records.sort(key=lambda record: order.get(record['bag'], len(order)))
     result.rows = _write_dataset(output, result)
     return result
+
+
+def _ended(job: dict, record: dict, plans: dict, result: BatchResult, output: Path,
+           merge) -> int:
+    """Take a task's record: a bag's (its one task, or the merge of its chunks) goes into
+    `result`; a chunk's into its plan, and once all chunks have one, `merge(plan)` joins them,
+    or the bag fails with its first failed chunk. Returns the frames the task did."""
+    plan = plans.get(job['bag'])
+    if plan is None:
+        return 0
+    if job.get('merge') or len(plan.chunks) == 1:
+        if job.get('merge') and record['status'] not in (*FINISHED, 'failed'):
+            return 0  # a merge stopped by Ctrl-C: the bag stays interrupted
+        result.records.append(record)
+        del plans[job['bag']]
+        return 0 if job.get('merge') else record.get('frames', 0)
+    plan.records[job['chunk']] = record
+    if len(plan.records) == len(plan.chunks):
+        failed = _failed_chunk(plan)
+        if failed is None:
+            merge(plan)
+        elif failed['status'] == 'failed':  # a rerun redoes that chunk, then joins
+            result.records.append(_write_record(output / 'bags' / job['bag'], {
+                **plan.job, 'status': 'failed', 'chunks': len(plan.chunks),
+                'error': f'chunk {failed["chunk"]}: {failed.get("error", "")}'}))
+            del plans[job['bag']]
+    return record.get('frames', 0)
 
 
 def _failed_chunk(plan: _BagPlan) -> dict | None:
