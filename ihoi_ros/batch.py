@@ -42,9 +42,6 @@ BAG_SUFFIXES = ('.db3', '.mcap')
 STOP_REQUEST = 'stop.request'  # in the output folder while Ctrl-C stops the workers
 CANCEL_WAIT_S = 30.0  # after Ctrl-C, how long running bags get to close their outputs
 BAG_SUMMARY = 'bag_summary.json'  # per chunk: its BagSummary with every frame's timings
-# A worker runs one task at a time on its one CPU: no library may start a pool of its own.
-THREAD_VARIABLES = {name: '1' for name in ('OMP_NUM_THREADS', 'MKL_NUM_THREADS',
-                                           'OPENBLAS_NUM_THREADS', 'NUMEXPR_NUM_THREADS')}
 
 
 class BatchInputError(ValueError):
@@ -325,10 +322,8 @@ def run_batch(config: BatchConfig, factory=None, stream=None) -> BatchResult:
     try:
         if jobs or merges:
             _start_ray(config, temp_dir)
-        options = {'num_cpus': 1, 'max_retries': 0,
-                   'runtime_env': {'env_vars': THREAD_VARIABLES}}
-        task = ray.remote(**options)(run_bag_task)
-        merge = ray.remote(**options)(merge_bag_task)
+        task = ray.remote(num_cpus=1, max_retries=0)(run_bag_task)
+        merge = ray.remote(num_cpus=1, max_retries=0)(merge_bag_task)
         pending = {task.remote(job, factory, config): job for job in jobs}
         pending.update({merge.remote(plans[name].job, plans[name].chunks, config):
                         {**plans[name].job, 'merge': True} for name in merges})
@@ -517,8 +512,8 @@ def run_bag_task(job: dict, factory, config: BatchConfig) -> dict:
 
 
 def _one_thread_per_library() -> None:
-    """OpenCV's and torch's thread pools at one thread (the OMP-style variables are
-    THREAD_VARIABLES, in the task's environment): a worker has one CPU."""
+    """OpenCV's pool and torch's inter-op pool at one thread, as a worker has one CPU (Ray
+    sets OMP_NUM_THREADS=1 for a 1-CPU task, and PipelineSettings torch's intra-op threads)."""
     import cv2
     import torch
     cv2.setNumThreads(1)
