@@ -175,10 +175,14 @@ class ProcessSampler:
                     continue
                 if now_s >= self.after_s:
                     self.first.setdefault(pid, sample)
+                if pid in self.last:  # threads that ended keep their last reading
+                    sample[3].update({tid: reading for tid, reading in self.last[pid][3].items()
+                                      if tid not in sample[3]})
                 self.last[pid] = sample
 
     def report(self) -> str:
-        """Per process its cores over the steady part; per busy worker its busiest threads."""
+        """Per process its cores over the steady part and its threads (all it had); per busy
+        worker its busiest threads."""
         lines = []
         for pid in sorted(self.first, key=lambda p: self.first[p][2] - self.last[p][2]):
             (start_s, command, start_cpu, threads_a), (end_s, _, end_cpu, threads_b) = (
@@ -192,8 +196,9 @@ class ProcessSampler:
                 for tid in sorted(used, key=used.get, reverse=True)[:4]:
                     lines.append(f'{"":>10} thread {threads_b[tid][0]:<16} '
                                  f'{used[tid] / span_s:6.3f} cores')
-                lines.append(f'{"":>10} the other {len(used) - 4} threads '
-                             f'{sum(sorted(used.values())[:-4]) / span_s:6.3f} cores')
+                if len(used) > 4:
+                    lines.append(f'{"":>10} the other {len(used) - 4} threads '
+                                 f'{sum(sorted(used.values())[:-4]) / span_s:6.3f} cores')
         return '\n'.join(lines)
 
 
