@@ -1,23 +1,24 @@
 """Metric hand placement from an aligned depth image, on top of the RGB keypoint fit.
 
 The keypoint fit (hand_fit.py) cannot tell a small near hand from a large far one, and
-MediaPipe's metric keypoints tell the size only to some 10-20%. The depth at the palm's
-keypoints (wrist, thumb base and the four knuckles: rigid, and seldom bent away from the
-camera) fixes the hand's translation and scale, and corrects its rotation:
-1. Each keypoint's reading is the median of the valid depths in a small window around its
-   pixel (holes and single flying pixels drop out).
-2. The camera sees the skin in front of the joint: the joint lies the finger's radius (measured
-   on the hand mesh at rest, times the hand's scale) behind the reading, on the pixel's ray.
-3. Robust start: the scale k about the camera centre (which keeps every projection) that is
-   the median of the ratios observed / predicted over all keypoints; palm readings farther
-   than `inlier_m` from the scaled model are outliers (a keypoint hidden by the object, on
-   the background, a hole).
-4. A similarity (rotation, translation, scale; Umeyama) takes the model's palm keypoints onto
-   the back-projected inliers, iterated with the inliers and the radii at the new scale. With
-   fewer than `min_inliers` palm keypoints seen, the least-squares k of the agreeing keypoints
-   (any of the 21) alone; the same when the similarity would move the reprojected keypoints
-   by more than `max_reprojection_px` (the depth then disagrees with the 2D keypoints).
-The articulation stays the keypoint fit's.
+MediaPipe's metric keypoints tell the size only to some 10-20%. The depth of the whole visible
+hand fixes that; the articulation stays the keypoint fit's:
+1. The fitted hand mesh is rendered (a z-buffer, `mesh_depth`): that is what the camera would
+   see of the fit at every pixel, occlusions between fingers included.
+2. Scale about the camera centre (which keeps every projection, so the 2D keypoints stay
+   met): k is the trimmed least-squares ratio of the observed over the rendered depth on the
+   silhouette's inner pixels (eroded: the sensor loses the edges), starting at their median
+   and keeping readings within `inlier_m` of k times the rendered depth. Readings of an
+   occluder in front, the background or holes drop out.
+3. A rigid correction (rotation and translation; ICP): the fit's visible surface (mesh
+   vertices that the z-buffer shows) moves onto the observed points around the silhouette,
+   each observed point paired with its nearest visible vertex, pairs farther than `trim_m`
+   dropped (the object, the table). It is kept only if it turns the hand by less than
+   `max_rotation_rad` and moves the reprojected keypoints by less than
+   `max_reprojection_px` (otherwise the 2D keypoints disagree with it).
+4. The detector's wrist: MediaPipe puts its wrist landmark some millimetres from our model's
+   wrist joint, which moves the whole fit; `wrist_offset_w` (wrist frame, metres at scale 1)
+   is that bias, measured on rendered grasps (docs/rgbd.md), taken out at the end.
 """
 from __future__ import annotations
 
@@ -25,27 +26,35 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from ihoi_core.hand_fit import HandFit, reprojection_error
-from ihoi_core.hand_model import forward_kinematics_np
 from ihoi_core.types import CameraIntrinsics
 
-
-PALM = (0, 1, 5, 9, 13, 17)  # wrist, thumb CMC, the four knuckles (MediaPipe order)
+# MediaPipe's wrist against the model's, wrist frame, metres at scale 1 (docs/rgbd.md)
+MEDIAPIPE_WRIST_OFFSET_W = (0.0062, -0.0024, 0.0031)
 
 
 @dataclass(frozen=True)
 class DepthFitConfig:
     """Settings of the depth placement."""
 
-    window_px: int = 5  # side of the window whose median valid depth is a keypoint's reading
-    inlier_m: float = 0.025  # readings farther than this from the model's are outliers
-    min_inliers: int = 3  # fewer palm keypoints agreeing: keep the RGB fit
-    iterations: int = 4  # inlier / similarity rounds
+    stride_px: int = 2  # every stride-th pixel of the depth image, in each direction, is used
+    mesh_voxel_m: float = 0.006  # the hand mesh's resolution here (hand_mesh.py)
+    erode_px: int = 1  # silhouette pixels (at the stride) left out of the scale: edges
+    inlier_m: float = 0.025  # readings farther than this from the scaled render are outliers
+    iterations: int = 4  # trimmed least-squares rounds of the scale
+    min_pixels: int = 20  # fewer rendered pixels with a reading: keep the RGB fit
     max_change: float = 0.5  # keep the RGB fit if depth changes the hand's size by more
-    # the palm's rotation from depth is dropped (scale about the camera only) if it moves the
-    # reprojected keypoints by more than this on average: the 2D keypoints disagree with it
-    max_reprojection_px: float = 15.0
+    region_px: int = 5  # observed points this far (at the stride) around the silhouette: ICP
+    trim_m: float = 0.01  # ICP pairs farther apart than this are not the hand's
+    icp_iterations: int = 6
+    min_pairs: int = 50  # fewer ICP pairs: the scale alone
+    visible_m: float = 0.004  # a vertex within this of the z-buffer is visible
+    max_rotation_rad: float = 0.35  # a larger ICP rotation is refused (the scale alone)
+    max_reprojection_px: float = 15.0  # the same for a mean keypoint move beyond this
+    wrist_offset_w: tuple[float, float, float] = MEDIAPIPE_WRIST_OFFSET_W  # the detector's
 
 
 @dataclass
@@ -55,112 +64,167 @@ class DepthPlacement:
     fit: HandFit  # the placed fit (the input fit if depth was not used)
     used: bool
     factor: float  # the hand's new scale over the RGB fit's (1 if not used)
-    inliers: int  # palm keypoints that agreed with the model
+    inliers: int  # rendered hand pixels whose reading agreed with the scaled render
     note: str  # why depth was not used, or ''
 
 
-@lru_cache(maxsize=1)
-def skin_radii() -> np.ndarray:
-    """(21,) metres at scale 1: distance from each keypoint to the nearest skin of the hand
-    mesh at rest (the finger's radius; what the camera sees is that much in front)."""
+@lru_cache(maxsize=2)
+def _hand_mesh(voxel_m: float):
     from ihoi_core.hand_mesh import hand_mesh
-    w_vertices = hand_mesh().pose_np(np.zeros((15, 3)), 1.0)
-    _, w_keypoints = forward_kinematics_np(np.zeros((15, 3)))
-    distances = np.linalg.norm(w_vertices[None] - w_keypoints[:, None], axis=2)
-    return distances.min(1)
+    return hand_mesh(voxel_m)
 
 
-def keypoint_readings(depth_m: np.ndarray, uv: np.ndarray, window_px: int) -> np.ndarray:
-    """(N,) median valid depth (metres) in a window_px square around each pixel uv (N, 2);
-    NaN where the window has no reading or lies outside the image."""
-    h, w = depth_m.shape
-    half = window_px // 2
-    out = np.full(len(uv), np.nan)
-    for i, (u, v) in enumerate(np.round(uv).astype(np.int64)):
-        if not (0 <= u < w and 0 <= v < h):
-            continue
-        patch = depth_m[max(v - half, 0):v + half + 1, max(u - half, 0):u + half + 1]
-        patch = patch[patch > 0]
-        if len(patch):
-            out[i] = float(np.median(patch))
-    return out
+def strided(intrinsics: CameraIntrinsics, stride: int) -> CameraIntrinsics:
+    """The camera of image[::stride, ::stride] (pixel centres at integer coordinates)."""
+    return CameraIntrinsics(intrinsics.fx / stride, intrinsics.fy / stride,
+                            intrinsics.cx / stride, intrinsics.cy / stride,
+                            len(range(0, intrinsics.width, stride)),
+                            len(range(0, intrinsics.height, stride)))
 
 
-def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """(s, R, t) minimizing |s R src + t - dst| over the points (N, 3) (Umeyama)."""
+def mesh_depth(c_vertices: np.ndarray, faces: np.ndarray,
+               intrinsics: CameraIntrinsics) -> np.ndarray:
+    """(H, W) depth (metres) of the nearest surface of the mesh at every pixel centre, 0 where
+    none: a z-buffer with perspective-correct depth."""
+    h, w = intrinsics.height, intrinsics.width
+    z = c_vertices[:, 2]
+    faces = faces[(z[faces] > 1e-3).all(1)]
+    uv = intrinsics.project(c_vertices)
+    t_uv, t_inv_z = uv[faces], 1.0 / z[faces]
+    lo = np.floor(t_uv.min(1)).astype(np.int64)
+    hi = np.ceil(t_uv.max(1)).astype(np.int64)
+    on = (hi[:, 0] >= 0) & (lo[:, 0] < w) & (hi[:, 1] >= 0) & (lo[:, 1] < h)
+    t_uv, t_inv_z, lo = t_uv[on], t_inv_z[on], np.maximum(lo[on], 0)
+    side = np.minimum(hi[on], [w - 1, h - 1]) - lo + 1
+    side = side.max(1, initial=0) if len(side) else side
+    zbuf = np.full(h * w, np.inf)
+    size = 4
+    done = np.zeros(len(side), bool)
+    while not done.all():  # faces by their box's size: each group tests a size^2 square
+        group = ~done & (side <= size)
+        if group.any():
+            _rasterize(zbuf, t_uv[group], t_inv_z[group], lo[group], size, w, h)
+        done |= group
+        size *= 2
+    zbuf[~np.isfinite(zbuf)] = 0.0
+    return zbuf.reshape(h, w)
+
+
+def _rasterize(zbuf: np.ndarray, t_uv: np.ndarray, t_inv_z: np.ndarray, lo: np.ndarray,
+               size: int, w: int, h: int) -> None:
+    """Write the triangles (F, 3, 2) pixels, (F, 3) inverse depths into the flat z-buffer,
+    testing the size x size pixel centres from each triangle's box corner lo (F, 2)."""
+    grid = np.stack(np.meshgrid(np.arange(size), np.arange(size)), -1).reshape(-1, 2)
+    px = lo[:, None, :] + grid[None]  # (F, S, 2)
+    a, b, c = t_uv[:, None, 0], t_uv[:, None, 1], t_uv[:, None, 2]
+
+    def edge(p, q, r):
+        return ((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
+                - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
+
+    area = edge(a, b, c)
+    flat = np.abs(area) < 1e-9
+    area = np.where(flat, 1.0, area)
+    w0, w1 = edge(b, c, px) / area, edge(c, a, px) / area
+    w2 = 1.0 - w0 - w1
+    inside = ~flat & (w0 >= -1e-6) & (w1 >= -1e-6) & (w2 >= -1e-6)
+    inside &= (px[..., 0] >= 0) & (px[..., 0] < w) & (px[..., 1] >= 0) & (px[..., 1] < h)
+    inv_z = w0 * t_inv_z[:, None, 0] + w1 * t_inv_z[:, None, 1] + w2 * t_inv_z[:, None, 2]
+    np.minimum.at(zbuf, px[..., 1][inside] * w + px[..., 0][inside], 1.0 / inv_z[inside])
+
+
+def back_project(intrinsics: CameraIntrinsics, v: np.ndarray, u: np.ndarray,
+                 z: np.ndarray) -> np.ndarray:
+    """(N, 3) camera points of pixels (v, u) at depths z (N,) metres."""
+    return np.stack([(u - intrinsics.cx) * z / intrinsics.fx,
+                     (v - intrinsics.cy) * z / intrinsics.fy, z], 1)
+
+
+def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) minimizing |R src + t - dst| over the points (N, 3)."""
     src_c, dst_c = src.mean(0), dst.mean(0)
-    a, b = src - src_c, dst - dst_c
-    u, sigma, vt = np.linalg.svd(b.T @ a)
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    R = u @ d @ vt
-    s = float(np.trace(np.diag(sigma) @ d) / (a * a).sum())
-    return s, R, dst_c - s * R @ src_c
+    u, _, vt = np.linalg.svd((dst - dst_c).T @ (src - src_c))
+    R = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return R, dst_c - R @ src_c
 
 
 def place_with_depth(fit: HandFit, depth_m: np.ndarray, keypoints_2d: np.ndarray,
                      intrinsics: CameraIntrinsics,
                      config: DepthFitConfig = DepthFitConfig()) -> DepthPlacement:
-    """The fit moved and scaled so that its palm meets the depth readings at the detected
-    keypoints (21, 2) pixels; depth_m: (H, W) metres, 0 = no reading."""
-    uv = np.asarray(keypoints_2d, np.float64)
-    observed = keypoint_readings(depth_m, uv, config.window_px)
-    palm = np.zeros(21, bool)
-    palm[list(PALM)] = True
-    ok = palm & np.isfinite(observed)
-    radii = skin_radii()
-    predicted = fit.c_keypoints[:, 2] - fit.scale * radii
-    if ok.sum() < config.min_inliers or not (predicted[ok] > 0).all():
-        return DepthPlacement(fit, False, 1.0, 0, f'{int(ok.sum())} of {len(PALM)} palm '
-                              'keypoints have a depth reading')
-    seen = np.isfinite(observed) & (predicted > 0)  # all keypoints: a robust start
-    k = float(np.median(observed[seen] / predicted[seen]))
-    inliers = ok & (np.abs(observed - k * predicted) < config.inlier_m)
-    rays = np.stack([(uv[:, 0] - intrinsics.cx) / intrinsics.fx,
-                     (uv[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(len(uv))], 1)
-    scale, c_R, c_t = k, np.eye(3), np.zeros(3)  # the similarity taking the fit's hand on
+    """The fit scaled about the camera, turned and moved so that its visible surface meets the
+    depth image; keypoints_2d (21, 2): the detections; depth_m: (H, W) metres, 0 = none."""
+    mesh = _hand_mesh(config.mesh_voxel_m)
+    c_R_w, c_t_w = fit.c_T_w[:3, :3], fit.c_T_w[:3, 3]
+    c_vertices = mesh.pose_np(fit.articulation, fit.scale) @ c_R_w.T + c_t_w
+    small = strided(intrinsics, config.stride_px)
+    depth_m = depth_m[::config.stride_px, ::config.stride_px]
+    rendered = mesh_depth(c_vertices, mesh.faces, small)
+    silhouette = rendered > 0
+    inner = ndimage.binary_erosion(silhouette, iterations=config.erode_px) & (depth_m > 0)
+    observed, predicted = depth_m[inner].astype(np.float64), rendered[inner]
+    if len(observed) < config.min_pixels:
+        return DepthPlacement(fit, False, 1.0, 0, f'{len(observed)} hand pixels have a depth '
+                              'reading')
+    k = float(np.median(observed / predicted))
+    agree = np.zeros(len(observed), bool)
     for _ in range(config.iterations):
-        if inliers.sum() < config.min_inliers:  # the palm is hidden: the scale k alone
-            return _scaled_about_camera(fit, predicted, observed, seen, k, intrinsics, uv,
-                                        config)
-        c_observed = rays * (observed + fit.scale * scale * radii)[:, None]  # joints
-        scale, c_R, c_t = similarity(fit.c_keypoints[inliers], c_observed[inliers])
-        c_moved = scale * fit.c_keypoints @ c_R.T + c_t
-        inliers = ok & (np.linalg.norm(np.nan_to_num(c_observed) - c_moved, axis=1)
-                        < config.inlier_m)
-    if not abs(scale - 1.0) <= config.max_change:
-        return DepthPlacement(fit, False, 1.0, int(inliers.sum()),
-                              f'depth would scale the hand by {scale:.2f}')
-    c_T_w = np.eye(4)
-    c_T_w[:3, :3] = c_R @ fit.c_T_w[:3, :3]
-    c_T_w[:3, 3] = scale * c_R @ fit.c_T_w[:3, 3] + c_t
-    c_keypoints = scale * fit.c_keypoints @ c_R.T + c_t
-    moved_px = float(np.linalg.norm(intrinsics.project(c_keypoints)
-                                    - intrinsics.project(fit.c_keypoints), axis=1).mean())
-    if moved_px > config.max_reprojection_px:
-        return _scaled_about_camera(fit, predicted, observed, seen, k, intrinsics, uv, config)
-    placed = HandFit(fit.articulation, fit.scale * scale, c_T_w, c_keypoints,
-                     reprojection_error(intrinsics, c_keypoints, uv))
-    return DepthPlacement(placed, True, scale, int(inliers.sum()), '')
-
-
-def _scaled_about_camera(fit: HandFit, predicted: np.ndarray, observed: np.ndarray,
-                         seen: np.ndarray, k: float, intrinsics: CameraIntrinsics,
-                         uv: np.ndarray, config: DepthFitConfig) -> DepthPlacement:
-    """The fit scaled about the camera centre by the least-squares k of the keypoints (any of
-    the 21) that agree with it: the placement when too few palm keypoints are seen."""
-    inliers = seen
-    for _ in range(config.iterations):
-        inliers = seen & (np.abs(observed - k * predicted) < config.inlier_m)
-        if inliers.sum() < 2 * config.min_inliers:
-            return DepthPlacement(fit, False, 1.0, int(inliers.sum()),
-                                  f'{int(inliers.sum())} keypoints agree with the hand')
-        p, o = predicted[inliers], observed[inliers]
-        k = float(p @ o / (p @ p))
+        agree = np.abs(observed - k * predicted) < config.inlier_m
+        if agree.sum() < config.min_pixels:
+            return DepthPlacement(fit, False, 1.0, int(agree.sum()),
+                                  f'{int(agree.sum())} hand pixels agree with the hand')
+        o, p = observed[agree], predicted[agree]
+        k = float(o @ p / (p @ p))
     if not abs(k - 1.0) <= config.max_change:
-        return DepthPlacement(fit, False, 1.0, int(inliers.sum()),
+        return DepthPlacement(fit, False, 1.0, int(agree.sum()),
                               f'depth would scale the hand by {k:.2f}')
-    c_T_w = fit.c_T_w.copy()
-    c_T_w[:3, 3] *= k
-    placed = HandFit(fit.articulation, fit.scale * k, c_T_w, fit.c_keypoints * k,
-                     fit.reprojection_error_px)
-    return DepthPlacement(placed, True, k, int(inliers.sum()), '')
+    c_R, c_t = _icp(c_vertices, k, rendered, silhouette, depth_m, small, config)
+    c_keypoints = k * fit.c_keypoints @ c_R.T + c_t
+    moved_px = float(np.linalg.norm(intrinsics.project(c_keypoints)
+                                    - intrinsics.project(k * fit.c_keypoints), axis=1).mean())
+    if moved_px > config.max_reprojection_px:
+        c_R, c_t = np.eye(3), np.zeros(3)
+        c_keypoints = k * fit.c_keypoints
+    c_T_w = np.eye(4)
+    c_T_w[:3, :3] = c_R @ c_R_w
+    c_T_w[:3, 3] = k * c_R @ c_t_w + c_t
+    w_offset = np.asarray(config.wrist_offset_w) * fit.scale * k
+    c_T_w[:3, 3] -= c_T_w[:3, :3] @ w_offset
+    c_keypoints = c_keypoints - c_T_w[:3, :3] @ w_offset
+    placed = HandFit(fit.articulation, fit.scale * k, c_T_w, c_keypoints,
+                     reprojection_error(intrinsics, c_keypoints, keypoints_2d))
+    return DepthPlacement(placed, True, k, int(agree.sum()), '')
+
+
+def _icp(c_vertices: np.ndarray, k: float, rendered: np.ndarray, silhouette: np.ndarray,
+         depth_m: np.ndarray, intrinsics: CameraIntrinsics, config: DepthFitConfig
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t): the rigid move of the fit's visible vertices (V, 3), scaled by k about the
+    camera, onto the observed points around its silhouette (identity when there are too few
+    pairs or the turn is too large). rendered: the unscaled fit's z-buffer."""
+    uv = np.round(intrinsics.project(c_vertices)).astype(np.int64)
+    on = ((uv[:, 0] >= 0) & (uv[:, 0] < intrinsics.width) & (uv[:, 1] >= 0)
+          & (uv[:, 1] < intrinsics.height))
+    visible = np.zeros(len(c_vertices), bool)
+    z_buffer = rendered[uv[on, 1], uv[on, 0]]
+    reading = depth_m[uv[on, 1], uv[on, 0]]
+    # seen by the model, and not behind something nearer in the image (the object)
+    visible[on] = ((np.abs(c_vertices[on, 2] - z_buffer) < config.visible_m)
+                   & ~((reading > 0) & (reading < k * z_buffer - config.trim_m)))
+    c_src = k * c_vertices[visible]
+    region = ndimage.binary_dilation(silhouette, iterations=config.region_px) & (depth_m > 0)
+    v, u = np.nonzero(region)
+    c_obs = back_project(intrinsics, v, u, depth_m[v, u].astype(np.float64))
+    R, t = np.eye(3), np.zeros(3)
+    if len(c_src) < config.min_pairs:
+        return R, t
+    tree = cKDTree(c_obs)
+    for _ in range(config.icp_iterations):
+        distance, nearest = tree.query(c_src @ R.T + t, distance_upper_bound=config.trim_m)
+        pair = distance < config.trim_m
+        if pair.sum() < config.min_pairs:
+            return np.eye(3), np.zeros(3)
+        R, t = kabsch(c_src[pair], c_obs[nearest[pair]])
+    angle = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    if angle > config.max_rotation_rad:
+        return np.eye(3), np.zeros(3)
+    return R, t

@@ -1,15 +1,19 @@
 """Depth images (units, sizes, files) and the depth placement of the hand fit."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from ihoi_core.depth import DepthImage, align_depth, depth_from_raw, load_depth_file
-from ihoi_core.depth_fit import place_with_depth, skin_radii
+from ihoi_core.depth_fit import DepthFitConfig, mesh_depth, place_with_depth
 from ihoi_core.geometry import axis_angle_to_matrix_np
 from ihoi_core.hand_fit import HandFit
+from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.hand_model import forward_kinematics_np, sample_articulation
 from ihoi_core.types import CameraIntrinsics, InputError
 
 INTR = CameraIntrinsics.default_for(640, 480)
+CONFIG = DepthFitConfig(wrist_offset_w=(0.0, 0.0, 0.0))  # the keypoints are the model's own
 
 
 def _hand(seed):
@@ -34,50 +38,80 @@ def _wrong_size(truth, factor):
                    0.0)
 
 
-def _depth_image(uv, skin_depth, half=4):
-    """A depth image that is `skin_depth` in a square around each keypoint, empty elsewhere."""
-    depth = np.zeros((INTR.height, INTR.width), np.float32)
-    for (u, v), d in sorted(zip(np.round(uv).astype(int), skin_depth), key=lambda x: -x[1]):
-        depth[max(v - half, 0):v + half + 1, max(u - half, 0):u + half + 1] = d
-    return depth
+def _rendered_depth(fit):
+    """The depth a camera sees of the fit's hand mesh (the model's own surface), metres."""
+    mesh = hand_mesh(CONFIG.mesh_voxel_m)
+    c_vertices = (mesh.pose_np(fit.articulation, fit.scale) @ fit.c_T_w[:3, :3].T
+                  + fit.c_T_w[:3, 3])
+    return mesh_depth(c_vertices, mesh.faces, INTR).astype(np.float32)
+
+
+def _wrist_mm(placed, truth):
+    return 1000.0 * np.linalg.norm(placed.fit.c_T_w[:3, 3] - truth.c_T_w[:3, 3])
 
 
 @pytest.mark.parametrize('seed', range(5))
-def test_depth_recovers_the_true_placement_exactly(seed):
+def test_depth_recovers_a_known_placement(seed):
     _, uv, truth = _hand(seed)
-    depth = _depth_image(uv, truth.c_keypoints[:, 2] - truth.scale * skin_radii())
+    depth = _rendered_depth(truth)
     wrong = _wrong_size(truth, 1.25)  # MediaPipe's size 25% too large
     assert abs(wrong.c_T_w[2, 3] - truth.c_T_w[2, 3]) > 0.05
-    placed = place_with_depth(wrong, depth, uv, INTR)
-    assert placed.used and placed.inliers >= 4  # a patch may hide behind a nearer one
-    np.testing.assert_allclose(placed.fit.c_T_w, truth.c_T_w, atol=1e-6)
-    assert placed.fit.scale == pytest.approx(truth.scale, rel=1e-6)
+    scale_only = place_with_depth(wrong, depth, uv, INTR, replace(CONFIG, icp_iterations=0))
+    assert scale_only.used and scale_only.inliers > 100
+    np.testing.assert_allclose(scale_only.fit.c_T_w, truth.c_T_w, atol=1e-6)  # exact
+    assert scale_only.fit.scale == pytest.approx(truth.scale, rel=1e-6)
+    placed = place_with_depth(wrong, depth, uv, INTR, CONFIG)  # the ICP stays on it
+    assert placed.used and _wrist_mm(placed, truth) < 1.0
     np.testing.assert_allclose(placed.fit.articulation, wrong.articulation)
 
 
 @pytest.mark.parametrize('seed', range(5))
 def test_occluder_holes_and_flying_pixels_do_not_pull_it(seed):
     rng, uv, truth = _hand(seed)
-    skin = truth.c_keypoints[:, 2] - truth.scale * skin_radii()
-    occluded = rng.choice(21, 6, replace=False)  # 30% of the keypoints behind a nearer object
-    observed = skin.copy()
-    observed[occluded] -= rng.uniform(0.03, 0.08, size=6)
-    depth = _depth_image(uv, observed)
-    holes = rng.random(depth.shape) < 0.3  # random dropouts
-    depth[holes] = 0.0
-    flying = rng.random(depth.shape) < 0.05  # edge pixels between the hand and the background
-    depth[flying & (depth > 0)] *= rng.uniform(1.05, 1.6, size=(flying & (depth > 0)).sum())
-    placed = place_with_depth(_wrong_size(truth, 0.8), depth, uv, INTR)
-    assert placed.used
-    assert placed.inliers <= 21 - len(occluded)  # no occluded keypoint agrees
-    assert np.linalg.norm(placed.fit.c_T_w[:3, 3] - truth.c_T_w[:3, 3]) < 1e-3
+    depth = _rendered_depth(truth)
+    v, u = np.nonzero(depth > 0)
+    # a nearer occluder (the object) over a third of the hand's box, 3-8 cm in front
+    cover = (slice(v.min(), v.min() + (v.max() - v.min()) // 3 + 1), slice(u.min(), u.max() + 1))
+    depth[cover] = np.where(depth[cover] > 0, depth[cover] - rng.uniform(0.03, 0.08), 0.0)
+    wrong = _wrong_size(truth, 0.8)
+    untrimmed = replace(CONFIG, inlier_m=1.0, icp_iterations=0)
+    assert _wrist_mm(place_with_depth(wrong, depth, uv, INTR, untrimmed), truth) > 5.0
+    depth[rng.random(depth.shape) < 0.3] = 0.0  # random dropouts
+    flying = (rng.random(depth.shape) < 0.05) & (depth > 0)  # edge pixels, hand to background
+    depth[flying] *= rng.uniform(1.05, 1.6, size=flying.sum())
+    placed = place_with_depth(wrong, depth, uv, INTR, CONFIG)
+    assert placed.used and _wrist_mm(placed, truth) < 2.0
+
+
+def test_the_detectors_wrist_offset_moves_the_placed_hand():
+    _, uv, truth = _hand(0)
+    depth = _rendered_depth(truth)
+    exact = replace(CONFIG, icp_iterations=0)
+    plain = place_with_depth(truth, depth, uv, INTR, exact)
+    offset = place_with_depth(truth, depth, uv, INTR,
+                              replace(exact, wrist_offset_w=(0.01, 0.0, 0.0)))
+    moved = plain.fit.c_T_w[:3, 3] - offset.fit.c_T_w[:3, 3]
+    np.testing.assert_allclose(moved, 0.01 * truth.scale * truth.c_T_w[:3, 0], atol=1e-9)
+    np.testing.assert_allclose(plain.fit.c_keypoints - offset.fit.c_keypoints,
+                               np.tile(moved, (21, 1)), atol=1e-9)
+
+
+def test_mesh_depth_is_the_nearest_surface():
+    far = np.array([[-0.1, -0.1, 1.0], [0.1, -0.1, 1.0], [0.1, 0.1, 1.0], [-0.1, 0.1, 1.0]])
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    near = far * 0.25 + [0.0, 0.0, 0.25]  # a smaller square at 0.5 m, in front of the centre
+    depth = mesh_depth(np.concatenate([far, near]), np.concatenate([faces, faces + 4]), INTR)
+    assert depth[240, 320] == pytest.approx(0.5) and depth[240, 380] == pytest.approx(1.0)
+    assert depth[0, 0] == 0.0
+    side = 0.2 * INTR.fx  # the far square's side in pixels
+    assert abs((depth > 0).sum() - side * side) < 4 * side
 
 
 def test_no_depth_reading_keeps_the_rgb_fit():
     _, uv, fit = _hand(0)
     placed = place_with_depth(fit, np.zeros((INTR.height, INTR.width), np.float32), uv,
                               INTR)
-    assert not placed.used and placed.fit is fit and '0 of 6' in placed.note
+    assert not placed.used and placed.fit is fit and 'have a depth reading' in placed.note
 
 
 def test_units_and_no_reading_conventions():

@@ -2,8 +2,9 @@
 import numpy as np
 from core_fakes import KnownHands
 
-from ihoi_core.depth_fit import skin_radii
+from ihoi_core.depth_fit import DepthFitConfig, mesh_depth
 from ihoi_core.hand_fit import fit_hand
+from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.hand_model import forward_kinematics_np
 from ihoi_core.mediapipe_hands import HandDetection
 from ihoi_core.pipeline import Pipeline, PipelineConfig
@@ -15,15 +16,15 @@ IMAGE = np.zeros((480, 640, 3), np.uint8)
 
 def _hand(size_error=1.0):
     """A right hand 50 cm away whose metric keypoints are size_error too large, and its
-    depth image: the true skin depth around each keypoint."""
+    depth image: the true hand mesh's."""
     _, w_kp = forward_kinematics_np(np.zeros((15, 3)), 1.0)
     c_kp = w_kp @ np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1]]).T + [0.02, 0.0, 0.5]
     uv = INTR.project(c_kp)
     truth = fit_hand(uv, c_kp - c_kp.mean(0), 'right', INTR)
-    depth = np.zeros((480, 640), np.float32)
-    for (u, v), d in zip(np.round(uv).astype(int), truth.c_keypoints[:, 2]
-                         - truth.scale * skin_radii()):
-        depth[v - 3:v + 4, u - 3:u + 4] = d
+    mesh = hand_mesh(DepthFitConfig().mesh_voxel_m)
+    c_vertices = (mesh.pose_np(truth.articulation, truth.scale) @ truth.c_T_w[:3, :3].T
+                  + truth.c_T_w[:3, 3])
+    depth = mesh_depth(c_vertices, mesh.faces, INTR).astype(np.float32)
     detection = HandDetection(uv, (c_kp - c_kp.mean(0)) * size_error, 'right', 0.95)
     return detection, truth, depth
 
@@ -54,7 +55,8 @@ def test_without_depth_results_are_unchanged():
 
 def test_depth_places_the_hand():
     detection, truth, depth = _hand(1.2)
-    pipe = Pipeline(PipelineConfig(), None, KnownHands([detection]))
+    exact = DepthFitConfig(icp_iterations=0, wrist_offset_w=(0.0, 0.0, 0.0))  # the scale alone
+    pipe = Pipeline(PipelineConfig(depth_fit=exact), None, KnownHands([detection]))
     rgb = pipe(IMAGE, INTR).hands[0]
     assert abs(rgb.c_T_w[2, 3] - truth.c_T_w[2, 3]) > 0.05
     result = pipe(IMAGE, INTR, depth=depth)
