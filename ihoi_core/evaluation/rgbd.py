@@ -10,7 +10,9 @@ The robustness curve repeats 'mediapipe' with depth at 0.5x and 2x the sensor no
 higher dropout rates. Per record: the wrist position error (mm), camera-frame F@5 / F@10, and
 the visible-surface score 'visible5': the share of the object's visible surface (the clean
 depth on the object mask, back-projected) within 5 mm of the predicted mesh (a recall: the
-mesh's unseen side has no observation to be precise against).
+mesh's unseen side has no observation to be precise against; not counted for a sample with
+no object pixel in view). `--hands-only` scores the wrist alone (per camera axis too), without
+the object network.
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ import numpy as np
 
 from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth
 from ihoi_core.data.format import read_shard
-from ihoi_core.depth_fit import place_with_depth
+from ihoi_core.depth_fit import DepthFitConfig, place_with_depth
 from ihoi_core.evaluation.eval_data import EvalSample, hand_result, load_eval_samples
 from ihoi_core.evaluation.evaluate import _noise_model, bootstrap_mean, score_mesh
 from ihoi_core.evaluation.metrics import nearest_distances, sample_surface
@@ -37,6 +39,8 @@ CONDITIONS = ('true', 'noise1', 'mediapipe')
 # (name, noise multiple, dropout) of the robustness curve, on the MediaPipe fits with depth
 CURVE = (('sensor0.5x', 0.5, None), ('sensor1x', 1.0, None), ('sensor2x', 2.0, None),
          ('dropout0.1', 1.0, 0.1), ('dropout0.3', 1.0, 0.3))
+# the projected true keypoints have no detector's wrist offset; MediaPipe's have its own
+OWN_KEYPOINTS = DepthFitConfig(wrist_offset_w=(0.0, 0.0, 0.0))
 VISIBLE_POINTS = 3000
 VISIBLE_TAU_M = 0.005
 
@@ -70,9 +74,19 @@ def mediapipe_pose(sample: EvalSample, detector) -> tuple[Pose, np.ndarray] | No
     return Pose(fit.articulation.astype(np.float32), fit.scale, fit.c_T_w), det.keypoints_2d
 
 
+def wrist_errors(pose: Pose, sample: EvalSample) -> dict:
+    """The wrist's position error (mm) and its absolute camera-frame components."""
+    c_error = 1000.0 * (pose.c_T_w[:3, 3] - sample.true_pose.c_T_w[:3, 3])
+    return {'wrist_mm': float(np.linalg.norm(c_error)),
+            'wrist_xyz_mm': [float(abs(e)) for e in c_error]}
+
+
 def score(sample: EvalSample, pose: Pose, model, depth_m: np.ndarray | None,
           visible: np.ndarray, rng_seed: list[int]) -> dict:
-    """Wrist error, camera-frame F-scores and visible5 of one conditioning pose."""
+    """Wrist error, camera-frame F-scores and visible5 of one conditioning pose (the wrist
+    alone when model is None)."""
+    if model is None:
+        return wrist_errors(pose, sample)
     hand = hand_result(pose, sample.K)
     start = time.perf_counter()
     mesh, status = model.reconstruct(sample.image, sample.intrinsics, hand, depth_m=depth_m)
@@ -81,12 +95,11 @@ def score(sample: EvalSample, pose: Pose, model, depth_m: np.ndarray | None,
     verts, faces = (mesh.c_vertices, mesh.faces) if mesh else (None, None)
     scores = score_mesh(verts, faces, sample, hand.c_mesh_vertices, hand.mesh_faces, rng,
                         pose.c_T_w)
-    visible5 = 0.0
+    visible5 = float('nan') if len(visible) == 0 else 0.0  # nan: no object pixel in view
     if verts is not None and len(visible):
         pred = sample_surface(verts, faces, 10000, rng)
         visible5 = float(np.mean(nearest_distances(visible, pred) < VISIBLE_TAU_M))
-    wrist_mm = 1000.0 * float(np.linalg.norm(pose.c_T_w[:3, 3] - sample.true_pose.c_T_w[:3, 3]))
-    return {'wrist_mm': wrist_mm, 'f5': scores['f5'], 'f10': scores['f10'],
+    return {**wrist_errors(pose, sample), 'f5': scores['f5'], 'f10': scores['f10'],
             'visible5': visible5, 'has_mesh': scores['has_mesh'], 'status': status, 'ms': ms}
 
 
@@ -116,7 +129,8 @@ def sample_records(index: int, sample: EvalSample, clean_depth: np.ndarray,
         code = sum(ord(ch) for ch in condition)
         depth_m = simulate_depth(clean_depth, np.random.default_rng([seed, index, code]),
                                  sensor.scaled(noise_scale, dropout))
-        placement = place_with_depth(fit, depth_m, uv, sample.intrinsics)
+        placement = place_with_depth(fit, depth_m, uv, sample.intrinsics,
+                                     DepthFitConfig() if base == 'mediapipe' else OWN_KEYPOINTS)
         placed = Pose(pose.articulation, placement.fit.scale, placement.fit.c_T_w)
         modes = [('rgbd', placed, depth_m)]
         if condition in CONDITIONS:  # the RGB-only figure on the same sample
@@ -147,9 +161,14 @@ def summarize(records: list[dict], seed: int) -> dict:
                 continue
             entry = {'count': len(rows),
                      'wrist_mm_median': float(np.median([r['wrist_mm'] for r in rows])),
-                     'depth_used_rate': float(np.mean([r['depth_used'] for r in rows])),
-                     'no_mesh_rate': 1.0 - float(np.mean([r['has_mesh'] for r in rows])),
-                     'object_ms_median': float(np.median([r['ms'] for r in rows]))}
+                     'wrist_xyz_mm_median': np.median([r['wrist_xyz_mm'] for r in rows],
+                                                      0).tolist(),
+                     'depth_used_rate': float(np.mean([r['depth_used'] for r in rows]))}
+            if 'f5' not in rows[0]:  # the hands alone
+                out[condition][mode] = entry
+                continue
+            entry['no_mesh_rate'] = 1.0 - float(np.mean([r['has_mesh'] for r in rows]))
+            entry['object_ms_median'] = float(np.median([r['ms'] for r in rows]))
             for metric in ('f5', 'f10', 'visible5'):
                 mean, lo, hi = bootstrap_mean(np.array([r[metric] for r in rows]), rng)
                 entry[metric] = {'mean': mean, 'ci95': [lo, hi]}
@@ -157,7 +176,7 @@ def summarize(records: list[dict], seed: int) -> dict:
         pairs = [(a, b) for a in records for b in records
                  if a['sample'] == b['sample'] and a['condition'] == b['condition'] == condition
                  and a['mode'] == 'rgb' and b['mode'] == 'rgbd']
-        if pairs:
+        if pairs and 'f5' in pairs[0][0]:
             for metric in ('f5', 'visible5'):
                 diff = np.array([b[metric] - a[metric] for a, b in pairs])
                 mean, lo, hi = bootstrap_mean(diff, rng)
@@ -169,18 +188,28 @@ def summarize(records: list[dict], seed: int) -> dict:
 
 def markdown(summary: dict, header: str) -> str:
     """The summary as a Markdown table."""
-    lines = [header, '', '| condition | mode | n | wrist mm (median) | depth used | F@5 | F@10 | '
-             'visible5 | object ms (median) |', '|---|---|---|---|---|---|---|---|---|']
+    hands_only = all('f5' not in e for entry in summary.values()
+                     for m, e in entry.items() if m in ('rgb', 'rgbd'))
+    columns = ['condition', 'mode', 'n', 'wrist mm (median)', '\\|x\\| \\|y\\| \\|z\\| mm',
+               'depth used']
+    if not hands_only:
+        columns += ['F@5', 'F@10', 'visible5', 'object ms (median)']
+    lines = [header, '', '| ' + ' | '.join(columns) + ' |', '|' + '---|' * len(columns)]
     for condition, entry in summary.items():
         for mode in ('rgb', 'rgbd'):
             if mode not in entry:
                 continue
             e = entry[mode]
-            cells = [f"{e[m]['mean']:.3f} [{e[m]['ci95'][0]:.3f}, {e[m]['ci95'][1]:.3f}]"
-                     for m in ('f5', 'f10', 'visible5')]
-            lines.append(f"| {condition} | {mode} | {e['count']} | {e['wrist_mm_median']:.1f} | "
-                         f"{e['depth_used_rate']:.2f} | {' | '.join(cells)} | "
-                         f"{e['object_ms_median']:.0f} |")
+            axes = ' '.join(f'{v:.1f}' for v in e['wrist_xyz_mm_median'])
+            cells = [condition, mode, str(e['count']), f"{e['wrist_mm_median']:.1f}", axes,
+                     f"{e['depth_used_rate']:.2f}"]
+            if not hands_only:
+                cells += [f"{e[m]['mean']:.3f} [{e[m]['ci95'][0]:.3f}, {e[m]['ci95'][1]:.3f}]"
+                          for m in ('f5', 'f10', 'visible5')]
+                cells.append(f"{e['object_ms_median']:.0f}")
+            lines.append('| ' + ' | '.join(cells) + ' |')
+    if hands_only:
+        return '\n'.join(lines) + '\n'
     lines += ['', 'Paired RGB-D minus RGB (same samples), mean [95% CI]:', '']
     for condition, entry in summary.items():
         if 'f5_rgbd_minus_rgb' in entry:
@@ -193,8 +222,9 @@ def markdown(summary: dict, header: str) -> str:
 
 
 def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, seed: int,
-                  weights: Path | None = None, log=print) -> dict:
-    """Score the split, write rgbd.json, rgbd.md and per_sample.json; returns the summary."""
+                  weights: Path | None = None, hands_only: bool = False, log=print) -> dict:
+    """Score the split, write rgbd.json, rgbd.md and per_sample.json; returns the summary.
+    hands_only: the wrist alone (no object network: minutes for hundreds of samples)."""
     from ihoi_core.mediapipe_hands import DetectorConfig, MediaPipeHands
     from ihoi_core.sdf.object_model import SDFObjectModel
     samples = load_eval_samples(data_dir, split)
@@ -205,7 +235,7 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     keep = np.arange(len(samples))
     if len(keep) > max_samples:
         keep = np.sort(np.random.default_rng(seed).choice(len(keep), max_samples, replace=False))
-    model = SDFObjectModel(weights) if weights else SDFObjectModel()
+    model = None if hands_only else SDFObjectModel(weights) if weights else SDFObjectModel()
     detector = MediaPipeHands(DetectorConfig())
     sensor = DepthSensorConfig()
     records = []
@@ -218,7 +248,8 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     detector.close()
     summary = summarize(records, seed)
     out_dir.mkdir(parents=True, exist_ok=True)
-    header = (f'# RGB-D evaluation: {data_dir} split {split}, {len(keep)} samples, seed {seed}; '
+    kind = 'hand placement' if hands_only else 'evaluation'
+    header = (f'# RGB-D {kind}: {data_dir} split {split}, {len(keep)} samples, seed {seed}; '
               f'sensor {sensor}; pose noise {noise.source}')
     (out_dir / 'rgbd.json').write_text(json.dumps({'data': str(data_dir), 'split': split,
                                                    'samples': len(keep), 'seed': seed,
@@ -238,10 +269,13 @@ def register(subparsers) -> None:
     p.add_argument('--max-samples', type=int, default=200)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--weights', type=Path, help='default: the shipped weights')
+    p.add_argument('--hands-only', action='store_true',
+                   help='score the hand placement alone (the wrist), without the object')
     p.set_defaults(func=_main)
 
 
 def _main(args) -> int:
-    evaluate_rgbd(args.data, args.out, args.split, args.max_samples, args.seed, args.weights)
+    evaluate_rgbd(args.data, args.out, args.split, args.max_samples, args.seed, args.weights,
+                  args.hands_only)
     print((args.out / 'rgbd.md').read_text())
     return 0
