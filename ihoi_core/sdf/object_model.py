@@ -166,7 +166,7 @@ class SDFObjectModel:
         if depth_m is not None:  # the observed surface onto the mesh (depth_fusion.py)
             grid = fuse_depth_into_grid(grid, np.asarray(hand.c_T_w, np.float64),
                                         encoded.mirrored, depth_m, intrinsics,
-                                        hand.c_mesh_vertices)
+                                        hand.c_mesh_vertices, image_rgb)
         mesh, status = grid_mesh(grid, hand, encoded.mirrored, cfg.max_gap_to_hand_m)
         if mesh is None:
             return None, status, None
