@@ -32,6 +32,7 @@ from ihoi_core.evaluation.noise import noisy_pose
 from ihoi_core.hand_fit import HandFit, fit_hand
 from ihoi_core.hand_model import forward_kinematics_np
 from ihoi_core.progress import progress_bar
+from ihoi_core.sdf.depth_fusion import fuse_depth_into_grid
 from ihoi_core.sdf.hand_view import Pose
 from ihoi_core.training.dataset import split_shards
 
@@ -105,8 +106,10 @@ def score(sample: EvalSample, pose: Pose, model, depth_m: np.ndarray | None,
 
 def sample_records(index: int, sample: EvalSample, clean_depth: np.ndarray,
                    object_mask: np.ndarray, model, detector, noise, seed: int,
-                   sensor: DepthSensorConfig) -> list[dict]:
-    """The records of one sample: every condition RGB-only and with depth, then the curve."""
+                   sensor: DepthSensorConfig, conditions: tuple[str, ...] = CONDITIONS + ('curve',)
+                   ) -> list[dict]:
+    """The records of one sample: every condition RGB-only and with depth, then the curve
+    (conditions: those of CONDITIONS and 'curve' to run)."""
     visible = visible_surface(clean_depth, object_mask, sample.K)
     if len(visible) > VISIBLE_POINTS:
         visible = visible[np.random.default_rng([seed, index, 3]).choice(
@@ -117,9 +120,9 @@ def sample_records(index: int, sample: EvalSample, clean_depth: np.ndarray,
     found = mediapipe_pose(sample, detector)
     if found is not None:
         poses['mediapipe'] = found
-    runs = [(c, 1.0, None) for c in poses] + [
+    runs = [(c, 1.0, None) for c in poses if c in conditions] + [
         (f'mediapipe_{name}', scale, dropout) for name, scale, dropout in CURVE
-        if 'mediapipe' in poses and name != 'sensor1x']
+        if 'mediapipe' in poses and name != 'sensor1x' and 'curve' in conditions]
     records = []
     for condition, noise_scale, dropout in runs:
         base = condition.split('_')[0]
@@ -222,7 +225,8 @@ def markdown(summary: dict, header: str) -> str:
 
 
 def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, seed: int,
-                  weights: Path | None = None, hands_only: bool = False, log=print) -> dict:
+                  weights: Path | None = None, hands_only: bool = False,
+                  conditions: tuple[str, ...] = CONDITIONS + ('curve',), log=print) -> dict:
     """Score the split, write rgbd.json, rgbd.md and per_sample.json; returns the summary.
     hands_only: the wrist alone (no object network: minutes for hundreds of samples)."""
     from ihoi_core.mediapipe_hands import DetectorConfig, MediaPipeHands
@@ -242,7 +246,7 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     bar = progress_bar(len(keep), 'sample')
     for i in keep:
         records += sample_records(int(i), samples[i], *depths[i], model, detector, noise, seed,
-                                  sensor)
+                                  sensor, conditions)
         bar.update()
     bar.close()
     detector.close()
@@ -259,23 +263,91 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     return summary
 
 
+def time_fusion(data_dir: Path, split: str, samples_n: int, repeats: int, seed: int,
+                log=print) -> dict:
+    """The object stage with depth against without, on the same hand (the true pose placed
+    by the depth) and image, alternating which runs first: ms per run and the paired extra."""
+    from ihoi_core.sdf.object_model import SDFObjectModel
+    samples = load_eval_samples(data_dir, split)[:samples_n]
+    depths = load_depths(data_dir, split)[:samples_n]
+    model = SDFObjectModel()
+    times = {'rgb': [], 'rgbd': []}
+    extra, fusion = [], []
+    for index, sample in enumerate(samples):
+        depth_m = simulate_depth(depths[index][0], np.random.default_rng([seed, index]))
+        fit = as_fit(sample.true_pose)
+        placed = place_with_depth(fit, depth_m, sample.intrinsics.project(fit.c_keypoints),
+                                  sample.intrinsics, OWN_KEYPOINTS).fit
+        hand = hand_result(Pose(sample.true_pose.articulation, placed.scale, placed.c_T_w),
+                           sample.K)
+        for repeat in range(repeats + 1):  # the first round warms up
+            pair = {}
+            for mode in (('rgb', 'rgbd') if repeat % 2 else ('rgbd', 'rgb')):
+                start = time.perf_counter()
+                model.reconstruct(sample.image, sample.intrinsics, hand,
+                                  depth_m=depth_m if mode == 'rgbd' else None)
+                pair[mode] = (time.perf_counter() - start) * 1000.0
+            if repeat:
+                for mode, ms in pair.items():
+                    times[mode].append(ms)
+                extra.append(pair['rgbd'] - pair['rgb'])
+        _, _, field = model.reconstruct_with_field(sample.image, sample.intrinsics, hand)
+        if field is not None:  # the fusion alone, on the network's grid
+            for _ in range(repeats):
+                start = time.perf_counter()
+                fuse_depth_into_grid(field.grid, np.asarray(hand.c_T_w, np.float64), False,
+                                     depth_m, sample.intrinsics, hand.c_mesh_vertices,
+                                     sample.image)
+                fusion.append((time.perf_counter() - start) * 1000.0)
+    out = {mode: float(np.median(v)) for mode, v in times.items()}
+    out.update({'extra_ms_median': float(np.median(extra)), 'runs': len(extra),
+                'ratio_of_medians': out['rgbd'] / out['rgb'],
+                'fusion_ms_median': float(np.median(fusion))})
+    log(f"object stage, {len(samples)} samples x {repeats} alternating pairs: RGB-only "
+        f"{out['rgb']:.0f} ms, RGB-D {out['rgbd']:.0f} ms (medians), RGB-D minus RGB "
+        f"{out['extra_ms_median']:+.1f} ms (median of the pairs), ratio "
+        f"{out['ratio_of_medians']:.3f}; the fusion alone {out['fusion_ms_median']:.1f} ms "
+        f"(median); torch threads {_threads()}")
+    return out
+
+
+def _threads() -> int:
+    import torch
+    return torch.get_num_threads()
+
+
 def register(subparsers) -> None:
     """Add `eval-rgbd` to the top CLI's subparsers."""
     p = subparsers.add_parser('eval-rgbd', help='RGB-only against RGB-D (sensor model, depth '
                               'hand placement, depth fusion) on the same samples')
     p.add_argument('data', type=Path, help='dataset folder (manifest.json and shards)')
     p.add_argument('--split', default='test')
-    p.add_argument('-o', '--out', type=Path, required=True, help='report folder')
+    p.add_argument('-o', '--out', type=Path, help='report folder (required unless --timing)')
     p.add_argument('--max-samples', type=int, default=200)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--weights', type=Path, help='default: the shipped weights')
     p.add_argument('--hands-only', action='store_true',
                    help='score the hand placement alone (the wrist), without the object')
+    p.add_argument('--conditions', default=','.join(CONDITIONS + ('curve',)),
+                   help='comma-separated, of true, noise1, mediapipe and curve (the robustness '
+                   'curve on the MediaPipe fits); default: all')
+    p.add_argument('--timing', type=int, metavar='REPEATS',
+                   help='time the object stage with and without depth instead (REPEATS '
+                   'alternating pairs on each of --max-samples samples); no report folder')
     p.set_defaults(func=_main)
 
 
 def _main(args) -> int:
+    if args.timing:
+        time_fusion(args.data, args.split, args.max_samples, args.timing, args.seed)
+        return 0
+    if args.out is None:
+        raise SystemExit('ihoi eval-rgbd: -o/--out is required')
+    conditions = tuple(filter(None, args.conditions.split(',')))
+    unknown = set(conditions) - set(CONDITIONS + ('curve',))
+    if unknown:
+        raise SystemExit(f'ihoi eval-rgbd: unknown conditions {sorted(unknown)}')
     evaluate_rgbd(args.data, args.out, args.split, args.max_samples, args.seed, args.weights,
-                  args.hands_only)
+                  args.hands_only, conditions)
     print((args.out / 'rgbd.md').read_text())
     return 0
