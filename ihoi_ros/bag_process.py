@@ -138,6 +138,8 @@ def choose_topics(topics: dict, image_topic: str, camera_info_topic: str | None
                              'CompressedImage')
     elif len(images) == 1:
         image_topic = images[0]
+    elif len(colour := [name for name in images if 'depth' not in name]) == 1:
+        image_topic = colour[0]  # an RGB-D bag: the other is its aligned depth
     else:
         raise ValueError('pass --image-topic; the bag has ' + (
             f'these image topics: {", ".join(images)}' if images else 'no Image or '

@@ -29,7 +29,7 @@ import numpy as np
 from ihoi_ros.bag_io import BagError, BagReader, BagWriter
 from ihoi_ros.bag_process import COMPRESSED_TYPE, choose_topics
 from ihoi_ros.interface import NODE_NAME, OUTPUT_TOPICS
-from ihoi_ros.make_demo_sequence import DEMO_SEQUENCE, SequenceConfig, camera_path
+from ihoi_ros.make_demo_sequence import DEMO_SEQUENCE, DEPTH_TOPIC, SequenceConfig, camera_path
 
 OUTPUT_ENTRIES = ('bag', 'frames', 'summary.json', 'contact_sheet.png', 'input.mcap')
 _MARKER_DELETE = 2
@@ -180,7 +180,9 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
     from ihoi_ros.node import IhoiNode
     with BagReader(bag_path) as reader:
         topics = reader.topics
-    image_topic, info_topic = choose_topics(topics, image_topic, None)
+    depth_topic = DEPTH_TOPIC if DEPTH_TOPIC in topics else ''  # the bundled sequence's
+    image_topic, info_topic = choose_topics(
+        {name: t for name, t in topics.items() if name != depth_topic}, image_topic, None)
     compressed = topics[image_topic].msgtype == COMPRESSED_TYPE
     node_image_topic = decompressed_topic(image_topic) if compressed else image_topic
     frames_dir = output / 'frames'
@@ -189,23 +191,24 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
     init_args = {} if domain_id is None else {'domain_id': domain_id}
     rclpy.init(context=context, **init_args)
     writer = BagWriter(output / 'bag', 'mcap')
-    nodes, records = [], []
+    nodes, records, depth_fallbacks = [], [], []  # the node's RGB-only count after each
     executor = MultiThreadedExecutor(context=context)
     try:
         node = IhoiNode(context=context, parameter_overrides=[
             Parameter('image_topic', value=node_image_topic),
             Parameter('camera_info_topic', value=info_topic or 'none'),
             Parameter('qos', value='reliable'),
-            Parameter('checkpoint', value=checkpoint)])
+            Parameter('checkpoint', value=checkpoint),
+            Parameter('depth_topic', value=depth_topic)])
         recorder = Recorder(context)
         player_node = rclpy.create_node('ihoi_demo_player', context=context)
         nodes = [node, recorder.node, player_node]
-        player = BagPlayer(player_node, bag_path, topics=[t for t in (image_topic, info_topic)
-                                                          if t], decompress=compressed)
+        player = BagPlayer(player_node, bag_path, topics=[
+            t for t in (image_topic, info_topic, depth_topic) if t], decompress=compressed)
         for topic_node in nodes:
             executor.add_node(topic_node)
         threading.Thread(target=executor.spin, daemon=True).start()
-        wanted = [node_image_topic] + ([info_topic] if info_topic else [])
+        wanted = [node_image_topic] + [t for t in (info_topic, depth_topic) if t]
         unmatched = player.wait_for_subscribers(10.0, wanted)
         deadline = time.monotonic() + 10.0
         while not recorder.matched() and time.monotonic() < deadline:
@@ -220,6 +223,7 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
             writer.write(topic.name, message.timestamp_ns, message.data)
             if topic.name != image_topic:
                 return
+            depth_fallbacks.append(node.stats.totals['depth_fallback'])
             answer = recorder.wait_answer(cdr_header_stamp(message.data), timeout_s)
             for out_topic, messages in sorted(answer.items()):
                 writer.add_topic(out_topic, recorder.topics[out_topic])
@@ -239,7 +243,11 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
             topic_node.destroy_node()
         rclpy.try_shutdown(context=context)
         writer.close({'ihoi.tool': 'ihoi_ros.demo', 'ihoi.input': str(bag_path)})
-    summary = {'input': str(bag_path), 'image_topic': image_topic, 'frames': records,
+    if depth_topic:  # frames that the depth placed (the count rises when one falls back)
+        for record, before, after in zip(records, [0] + depth_fallbacks, depth_fallbacks):
+            record['depth'] = after == before
+    summary = {'input': str(bag_path), 'image_topic': image_topic, 'depth_topic': depth_topic,
+               'with_depth': sum(r.get('depth', False) for r in records), 'frames': records,
                'with_hand': sum(r['hand'] for r in records),
                'with_object': sum(r['object'] for r in records)}
     (output / 'summary.json').write_text(json.dumps(summary, indent=1))
@@ -270,6 +278,14 @@ def report(summary: dict, bundled: bool, output: Path) -> str:
                      'images or bag instead:\n'
                      '  python -m ihoi_ros.demo --output out/mine --images photo1.jpg ...\n'
                      '  python -m ihoi_ros.demo --output out/mine --bag BAG --image-topic T')
+    if summary.get('depth_topic'):
+        rest = len(records) - summary['with_depth']
+        lines.append(f'RGB-D: {summary["with_depth"]} of {len(records)} frames were paired '
+                     f'with their aligned depth on {summary["depth_topic"]}'
+                     + (f' ({rest} ran RGB-only)' if rest else '') + '; the depth places the '
+                     'hand in metres and its seen surface goes into the object (docs/rgbd.md)')
+    else:
+        lines.append('RGB only: the bag has no aligned depth topic')
     lines.append(f'object meshes: {summary["with_object"]} frames'
                  + ('' if summary['with_object'] else ' (no object model weights installed: '
                     'hands only)'))

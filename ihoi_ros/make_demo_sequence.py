@@ -1,11 +1,13 @@
 """Build the bundled demo sequence (ihoi_core/assets/demo_sequence.mcap), or any test sequence.
 
-The demo sequence is the project's sample render (ihoi_core/assets/sample_hand.png, made by the
-data engine) seen by a slowly moving camera: each frame is a shifted, slightly zoomed crop of
-it, with intrinsics that follow the crop (starting from the render's JSON sidecar), plus a few
-out-of-focus frames in which no hand can be seen. It is recorded as a camera driver would:
-sensor_msgs/CompressedImage (jpeg) on /camera/image_raw/compressed and sensor_msgs/CameraInfo on
-/camera/camera_info, at 10 Hz.
+The demo sequence is the project's demo render (ihoi_core/assets/demo_hand.png, made by the
+data engine with its depth, demo_hand_depth.png) seen by a slowly moving camera: each frame is
+a shifted, slightly zoomed crop of it, with intrinsics that follow the crop (starting from the
+render's JSON sidecar), plus a few out-of-focus frames in which no hand can be seen. It is
+recorded as an RGB-D camera's driver would: sensor_msgs/CompressedImage (jpeg) on
+/camera/image_raw/compressed, sensor_msgs/CameraInfo on /camera/camera_info, and the aligned
+depth (16UC1 mm, 160x120: the node rescales it) on /camera/aligned_depth_to_color/image_raw
+with the frame's stamp, at 10 Hz.
 
     python -m ihoi_ros.make_demo_sequence                      # rebuild the bundled sequence
     python -m ihoi_ros.make_demo_sequence -o /tmp/b300 --frames 300 --size 640x480 --raw \
@@ -31,9 +33,12 @@ from ihoi_core.types import CameraIntrinsics
 
 ASSETS = Path(__file__).resolve().parents[1] / 'ihoi_core' / 'assets'
 SAMPLE_IMAGE = ASSETS / 'sample_hand.png'
+# the bundled sequence's render, with its depth beside it (ihoi data demo-image writes both)
+DEMO_IMAGE = ASSETS / 'demo_hand.png'
 DEMO_SEQUENCE = ASSETS / 'demo_sequence.mcap'
 IMAGE_TOPIC = '/camera/image_raw'
 CAMERA_INFO_TOPIC = '/camera/camera_info'
+DEPTH_TOPIC = '/camera/aligned_depth_to_color/image_raw'  # 16UC1 mm, as a RealSense names it
 FRAME_ID = 'camera_optical_frame'
 START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: a fixed time, so rebuilds are identical
 
@@ -52,6 +57,9 @@ class SequenceConfig:
     blurred_every: int = 5  # every n-th frame (from the 3rd) is out of focus: no hand visible
     motion_px: float = 0.06  # camera motion, as a share of the image width (peak)
     zoom: float = 0.08  # zoom range around 1.0 (peak)
+    # with a depth image: its width on DEPTH_TOPIC (same aspect; the node rescales it). A
+    # quarter of 640 keeps the bundled bag small (raw 16UC1, 38 kB a frame)
+    depth_width: int = 160
 
 
 def camera_path(config: SequenceConfig) -> list[tuple[float, float, float, bool]]:
@@ -64,7 +72,8 @@ def camera_path(config: SequenceConfig) -> list[tuple[float, float, float, bool]
 
 
 def view(image_rgb: np.ndarray, intrinsics: CameraIntrinsics, dx: float, dy: float, zoom: float,
-         width: int, height: int) -> tuple[np.ndarray, CameraIntrinsics]:
+         width: int, height: int, interpolation: int = cv2.INTER_AREA
+         ) -> tuple[np.ndarray, CameraIntrinsics]:
     """The image as a camera shifted by (dx, dy) image widths and zoomed would see it, resized to
     width x height, with the matching intrinsics (a crop and scale: an exact pinhole camera)."""
     h, w = image_rgb.shape[:2]
@@ -72,7 +81,7 @@ def view(image_rgb: np.ndarray, intrinsics: CameraIntrinsics, dx: float, dy: flo
     # Affine map source -> output: u' = scale * (u - cu) + width / 2, cu = centre + shift.
     cu, cv = w / 2 + dx * w, h / 2 + dy * w
     matrix = np.array([[scale, 0, width / 2 - scale * cu], [0, scale, height / 2 - scale * cv]])
-    out = cv2.warpAffine(image_rgb, matrix, (width, height), flags=cv2.INTER_AREA,
+    out = cv2.warpAffine(image_rgb, matrix, (width, height), flags=interpolation,
                          borderMode=cv2.BORDER_REFLECT)
     new = CameraIntrinsics(intrinsics.fx * scale, intrinsics.fy * scale,
                            scale * intrinsics.cx + matrix[0, 2],
@@ -94,6 +103,21 @@ def demo_frames(image_rgb: np.ndarray, config: SequenceConfig,
             frame = cv2.GaussianBlur(frame, (0, 0), sigmaX=config.width / 12)
         frames.append((frame, frame_intrinsics))
     return frames
+
+
+def depth_frames(depth_mm: np.ndarray, config: SequenceConfig) -> list[np.ndarray]:
+    """The aligned depth (uint16 mm) of each frame of demo_frames: the same crop and scale
+    (nearest neighbour: no reading is invented at an edge; a zoom keeps the metric depth), at
+    config.depth_width. The defocused frames keep theirs: a depth sensor is not defocused."""
+    height = round(config.depth_width * config.height / config.width)
+    intrinsics = CameraIntrinsics.default_for(depth_mm.shape[1], depth_mm.shape[0])
+    out = []
+    for dx, dy, zoom, _ in camera_path(config):
+        frame, _ = view(depth_mm, intrinsics, dx, dy, zoom, config.width, config.height,
+                        cv2.INTER_NEAREST)
+        out.append(cv2.resize(frame, (config.depth_width, height),
+                              interpolation=cv2.INTER_NEAREST))
+    return out
 
 
 def image_frames(paths: list[str], config: SequenceConfig
@@ -119,8 +143,11 @@ def image_frames(paths: list[str], config: SequenceConfig
 
 
 def write_sequence(path: Path, frames: list[tuple[np.ndarray, CameraIntrinsics]],
-                   config: SequenceConfig, storage: str = 'mcap') -> Path:
-    """Record `frames` as a camera driver would; returns the bag written (file or folder)."""
+                   config: SequenceConfig, storage: str = 'mcap',
+                   depths: list[np.ndarray] | None = None) -> Path:
+    """Record `frames` as a camera driver would; returns the bag written (file or folder).
+    depths: an aligned uint16 mm depth image per frame, on DEPTH_TOPIC with the frame's
+    stamp."""
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
     from ihoi_ros.bag_io import BagWriter
@@ -140,6 +167,8 @@ def write_sequence(path: Path, frames: list[tuple[np.ndarray, CameraIntrinsics]]
         writer.add_topic(CAMERA_INFO_TOPIC, 'sensor_msgs/msg/CameraInfo')
         writer.add_topic(image_topic, 'sensor_msgs/msg/CompressedImage' if config.compressed
                          else 'sensor_msgs/msg/Image')
+        if depths is not None:
+            writer.add_topic(DEPTH_TOPIC, 'sensor_msgs/msg/Image')
         for index, (frame, intrinsics) in enumerate(frames):
             stamp_ns = START_NS + round(index * 1e9 / config.rate_hz)
             info = CameraInfo(width=intrinsics.width, height=intrinsics.height,
@@ -157,6 +186,13 @@ def write_sequence(path: Path, frames: list[tuple[np.ndarray, CameraIntrinsics]]
             image.header = info.header
             writer.write(CAMERA_INFO_TOPIC, stamp_ns, serialize(info))
             writer.write(image_topic, stamp_ns + 1000, serialize(image))  # 1 us later
+            if depths is not None:  # a depth sensor's driver: the colour frame's stamp
+                depth = depths[index]
+                message = Image(height=depth.shape[0], width=depth.shape[1], encoding='16UC1',
+                                step=depth.shape[1] * 2,
+                                data=np.ascontiguousarray(depth, '<u2').tobytes())
+                message.header = info.header
+                writer.write(DEPTH_TOPIC, stamp_ns + 500, serialize(message))  # before it
     finally:
         writer.close({'ihoi.tool': 'ihoi_ros.make_demo_sequence'})
     if bare_file:
@@ -179,8 +215,9 @@ def main(argv: list[str] | None = None) -> int:
                                      description=__doc__.split('\n\n')[0])
     parser.add_argument('-o', '--output', default=str(DEMO_SEQUENCE),
                         help='.mcap file or rosbag2 folder to write (default: the bundled one)')
-    parser.add_argument('--image', default=str(SAMPLE_IMAGE),
-                        help='the image the camera moves over (default: the sample render)')
+    parser.add_argument('--image', default=str(DEMO_IMAGE),
+                        help='the image the camera moves over (default: the demo render); '
+                        'NAME_depth.png beside it (16-bit mm) becomes the depth topic')
     parser.add_argument('--images', nargs='+', default=None,
                         help='instead: one frame per image file, in this order')
     parser.add_argument('--frames', type=int, default=SequenceConfig.frames)
@@ -198,6 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     output = Path(args.output)
     if output.exists() and args.force:
         shutil.rmtree(output) if output.is_dir() else output.unlink()
+    depths = None
     if args.images:
         frames = image_frames(args.images, config)
     else:
@@ -207,8 +245,11 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 1
         frames = demo_frames(read_image_rgb(args.image), config, sidecar_intrinsics(args.image))
+        depth_png = Path(args.image).with_name(Path(args.image).stem + '_depth.png')
+        if depth_png.is_file():  # the data engine writes the render's depth beside it
+            depths = depth_frames(cv2.imread(str(depth_png), cv2.IMREAD_UNCHANGED), config)
     try:
-        write_sequence(output, frames, config, args.storage)
+        write_sequence(output, frames, config, args.storage, depths)
     except FileExistsError as error:
         print(f'error: {error}; pass --force to replace it', file=sys.stderr)
         return 1

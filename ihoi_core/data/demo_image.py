@@ -33,9 +33,15 @@ def _perturbed(image: np.ndarray) -> list[np.ndarray]:
     return [image, small, dark, jpeg]
 
 
+def depth_path(image_png: Path) -> Path:
+    """Where the render's aligned depth lies: NAME_depth.png beside NAME.png (16-bit, mm)."""
+    return Path(image_png).with_name(Path(image_png).stem + '_depth.png')
+
+
 def make_demo_image(out_png: Path, seed: int = 0, max_candidates: int = 60,
                     max_error_px: float = 8.0) -> dict:
-    """Write out_png and out_png with .json (intrinsics, truth); returns the JSON dict."""
+    """Write out_png, its depth (depth_path: the render's clean depth in millimetres, 0 = no
+    surface) and out_png with .json (intrinsics, truth); returns the JSON dict."""
     from ihoi_core.mediapipe_hands import DetectorConfig, MediaPipeHands
     config = SampleConfig()
     scene = replace(config.scene, width=640, height=480, egocentric_fraction=0.0,
@@ -71,6 +77,9 @@ def make_demo_image(out_png: Path, seed: int = 0, max_candidates: int = 60,
         out_png = Path(out_png)
         out_png.parent.mkdir(parents=True, exist_ok=True)
         out_png.write_bytes(_png(view.image))
+        depth_mm = np.round(np.asarray(view.depth, np.float64) * 1000.0)
+        cv2.imwrite(str(depth_path(out_png)), np.clip(depth_mm, 0, 65535).astype(np.uint16),
+                    [cv2.IMWRITE_PNG_COMPRESSION, 9])
         intr = view.intrinsics
         truth = {
             'image': out_png.name,

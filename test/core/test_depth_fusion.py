@@ -3,7 +3,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
-from ihoi_core.sdf.depth_fusion import fuse_depth_into_grid
+from ihoi_core.sdf.depth_fusion import DepthFusionConfig, fuse_depth_into_grid, object_readings
 from ihoi_core.sdf.meshing import grid_axis, marching_cubes
 from ihoi_core.types import CameraIntrinsics
 
@@ -64,3 +64,25 @@ def test_readings_explained_by_the_hand_leave_the_prediction_alone():
     fused = fuse_depth_into_grid(predicted, C_T_W, False, depth, INTR, hand)
     # only the free space in front of the 'hand' is carved: the ball behind it is unchanged
     np.testing.assert_array_equal(fused[predicted < 0] < 0, True)
+
+
+def test_colour_tells_the_object_from_the_fingers_next_to_it():
+    """A flat scene 50 cm away: skin-coloured 'fingers' (the hand mesh lies on them up to
+    u = 400) and a blue object from u = 410 on; readings 5-25 mm from the mesh go by colour."""
+    intr = CameraIntrinsics(600.0, 600.0, 320.0, 240.0, 640, 480)
+    depth = np.zeros((480, 640), np.float32)
+    depth[160:320, 330:500] = 0.5
+    image = np.zeros((480, 640, 3), np.uint8)
+    image[:, :410] = (200, 150, 120)
+    image[:, 410:] = (40, 60, 200)
+    v, u = np.mgrid[160:320, 330:401]
+    hand = np.stack([(u - intr.cx) * 0.5 / intr.fx, (v - intr.cy) * 0.5 / intr.fy,
+                     np.full(u.shape, 0.5)], -1).reshape(-1, 3)
+    config = DepthFusionConfig()
+    coloured = object_readings(depth, intr, C_T_W, False, hand, image, config)
+    plain = object_readings(depth, intr, C_T_W, False, hand, None, config)
+    mm_from_hand = lambda column: (column - 400) * 0.5 / intr.fx * 1000  # noqa: E731
+    assert 5.0 < mm_from_hand(407) < mm_from_hand(411) < 10.0 < mm_from_hand(415) < 25.0
+    assert not coloured[240, 407] and coloured[240, 411] and coloured[240, 415]  # by colour
+    assert not plain[240, 407] and not plain[240, 411] and plain[240, 415]  # by distance
+    assert coloured[240, 450] and plain[240, 450] and not coloured[240, 380]

@@ -137,7 +137,7 @@ def test_a_demo_sequence_reads_with_rosbags_and_rclpy(tmp_path):
 @pytest.mark.skipif(not DEMO_SEQUENCE.is_file(), reason='no bundled demo sequence')
 def test_the_bundled_demo_sequence_reads_with_rosbags_and_rclpy():
     messages = read_both_ways(DEMO_SEQUENCE)
-    assert len(set(len(m) for m in messages.values())) == 1 and len(messages) == 2
+    assert len(set(len(m) for m in messages.values())) == 1 and len(messages) == 3  # + depth
 
 
 @pytest.mark.skipif(not SAMPLE_IMAGE.is_file(), reason='no sample hand render')
