@@ -1,0 +1,40 @@
+"""`ihoi eval-rgbd --hands-only` on fake grasps whose stored depth is the hand mesh's own."""
+import json
+from dataclasses import replace
+
+import numpy as np
+from sdf_fakes import K, fake_sample, write_fake_dataset
+
+from ihoi_core.data.format import write_shard
+from ihoi_core.depth_fit import DepthFitConfig, mesh_depth
+from ihoi_core.evaluation.rgbd import evaluate_rgbd
+from ihoi_core.hand_mesh import hand_mesh
+from ihoi_core.types import CameraIntrinsics
+
+
+def _with_hand_depth(sample):
+    """The sample with its depth: the true hand mesh rendered (the object is left unseen)."""
+    size = sample.image.shape[0]
+    intr = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], size, size)
+    mesh = hand_mesh(DepthFitConfig().mesh_voxel_m)
+    c_T_w = sample.c_T_w.astype(np.float64)
+    c_vertices = mesh.pose_np(sample.articulation.astype(np.float64), 1.0) @ c_T_w[:3, :3].T \
+        + c_T_w[:3, 3]
+    return replace(sample, depth=mesh_depth(c_vertices, mesh.faces, intr).astype(np.float32))
+
+
+def test_hands_only_places_the_true_hand_and_pulls_the_noisy_one_in(tmp_path):
+    data = write_fake_dataset(tmp_path / 'data', 4)
+    rng = np.random.default_rng(0)
+    write_shard(data / 'shard_00000.npz', [_with_hand_depth(fake_sample(rng, i))
+                                           for i in range(4)])
+    summary = evaluate_rgbd(data, tmp_path / 'out', 'test', 4, 0, hands_only=True)
+    true, noisy = summary['true'], summary['noise1']
+    assert true['rgb']['wrist_mm_median'] == 0.0 and true['rgbd']['depth_used_rate'] == 1.0
+    assert true['rgbd']['wrist_mm_median'] < 3.0  # the sensor model's noise and holes only
+    assert noisy['rgbd']['wrist_mm_median'] < 0.5 * noisy['rgb']['wrist_mm_median']
+    assert len(true['rgbd']['wrist_xyz_mm_median']) == 3
+    report = (tmp_path / 'out' / 'rgbd.md').read_text()
+    assert 'hand placement' in report and 'F@5' not in report
+    records = json.loads((tmp_path / 'out' / 'per_sample.json').read_text())
+    assert {r['condition'] for r in records} >= {'true', 'noise1'}
