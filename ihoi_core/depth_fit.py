@@ -32,6 +32,9 @@ from scipy.spatial import cKDTree
 from ihoi_core.hand_fit import HandFit, reprojection_error
 from ihoi_core.types import CameraIntrinsics
 
+_MAX_TESTS = 1 << 21  # pixel tests per rasterized chunk of triangles
+MIN_DEPTH_M = 0.05  # a fit nearer the camera than this is broken: no placement
+
 # MediaPipe's wrist against the model's, wrist frame, metres at scale 1 (docs/rgbd.md)
 MEDIAPIPE_WRIST_OFFSET_W = (0.0062, -0.0024, 0.0031)
 
@@ -101,10 +104,11 @@ def mesh_depth(c_vertices: np.ndarray, faces: np.ndarray,
     size = 4
     done = np.zeros(len(side), bool)
     while not done.all():  # faces by their box's size: each group tests a size^2 square
-        group = ~done & (side <= size)
-        if group.any():
-            _rasterize(zbuf, t_uv[group], t_inv_z[group], lo[group], size, w, h)
-        done |= group
+        group = np.flatnonzero(~done & (side <= size))
+        step = max(1, _MAX_TESTS // (size * size))  # bounds the memory of a near mesh
+        for chunk in (group[i:i + step] for i in range(0, len(group), step)):
+            _rasterize(zbuf, t_uv[chunk], t_inv_z[chunk], lo[chunk], size, w, h)
+        done[group] = True
         size *= 2
     zbuf[~np.isfinite(zbuf)] = 0.0
     return zbuf.reshape(h, w)
@@ -153,6 +157,8 @@ def place_with_depth(fit: HandFit, depth_m: np.ndarray, keypoints_2d: np.ndarray
                      config: DepthFitConfig = DepthFitConfig()) -> DepthPlacement:
     """The fit scaled about the camera, turned and moved so that its visible surface meets the
     depth image; keypoints_2d (21, 2): the detections; depth_m: (H, W) metres, 0 = none."""
+    if not fit.c_keypoints[:, 2].min() >= MIN_DEPTH_M:  # also NaN
+        return DepthPlacement(fit, False, 1.0, 0, 'the fitted hand is at the camera')
     mesh = _hand_mesh(config.mesh_voxel_m)
     c_R_w, c_t_w = fit.c_T_w[:3, :3], fit.c_T_w[:3, 3]
     c_vertices = mesh.pose_np(fit.articulation, fit.scale) @ c_R_w.T + c_t_w

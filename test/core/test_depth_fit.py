@@ -153,3 +153,11 @@ def test_depth_files(tmp_path):
     with pytest.raises(InputError) as error:
         load_depth_file(tmp_path / 'rgb.png')
     assert error.value.kind == 'depth encoding'
+
+
+def test_a_fit_at_the_camera_is_not_placed():
+    _, uv, truth = _hand(0)
+    depth = _rendered_depth(truth)
+    broken = _wrong_size(truth, 0.01)  # the keypoints a few millimetres from the camera
+    placed = place_with_depth(broken, depth, uv, INTR, CONFIG)
+    assert not placed.used and placed.fit is broken and 'at the camera' in placed.note
