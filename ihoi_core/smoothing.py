@@ -102,11 +102,17 @@ class HandSmoother:
     """The filters of one tracked hand: articulation, scale, wrist translation and rotation."""
 
     def __init__(self, config: SmoothingConfig):
-        c = config
+        c = self.config = config
         self.articulation = OneEuroFilter(c.min_cutoff_hz, c.beta, c.derivative_cutoff_hz)
         self.scale = OneEuroFilter(c.min_cutoff_hz, c.beta, c.derivative_cutoff_hz)
         self.translation = OneEuroFilter(c.min_cutoff_hz, c.beta * c.translation_beta_scale,
                                          c.derivative_cutoff_hz)
+        self.rotation = RotationFilter(c.min_cutoff_hz, c.beta, c.derivative_cutoff_hz)
+
+    def restart_rotation(self) -> None:
+        """Forget the wrist rotation only: after a side flip, c_T_w maps the other (mirrored)
+        wrist frame, while the joint angles, scale and wrist position mean the same."""
+        c = self.config
         self.rotation = RotationFilter(c.min_cutoff_hz, c.beta, c.derivative_cutoff_hz)
 
     def __call__(self, articulation: np.ndarray, scale: float, c_T_w: np.ndarray,

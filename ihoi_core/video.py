@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ihoi_core.fusion import FusedObject, FusionConfig
+from ihoi_core.fusion import FusedObject, FusionConfig, c_T_grid
 from ihoi_core.geometry import invert_transform
 from ihoi_core.hand_fit import HandFit, posed_keypoints, reprojection_error
 from ihoi_core.smoothing import HandSmoother, SmoothingConfig
@@ -33,18 +33,23 @@ class VideoConfig:
 
 
 class GridRecorder:
-    """An object model that passes through and keeps each hand's SDF grid of this frame (the
-    fusion's input), keyed by the hand object's id."""
+    """An object model that keeps each hand's SDF grid of this frame (the fusion's input),
+    keyed by the hand object's id, and leaves the meshing to the fusion: `reconstruct` returns
+    no mesh (status FUSION_PENDING), as the fused grid is meshed instead."""
 
     def __init__(self, model):
         self.model = model
         self.grids: dict[int, tuple[np.ndarray, bool]] = {}  # id(hand) -> (grid, mirrored)
 
-    def reconstruct(self, image_rgb, intrinsics, hand, **depth_kw):
-        mesh, status, _ = self.reconstruct_with_field(image_rgb, intrinsics, hand, **depth_kw)
-        return mesh, status
+    def reconstruct(self, image_rgb, intrinsics, hand, depth_m=None):
+        grid, encoded, status = self.model.predict_grid(image_rgb, intrinsics, hand, depth_m)
+        if grid is None:
+            return None, status
+        self.grids[id(hand)] = (grid, encoded.mirrored)
+        return None, FUSION_PENDING
 
     def reconstruct_with_field(self, image_rgb, intrinsics, hand, previous=None, **depth_kw):
+        """With refinement: the field (and so the mesh) of each frame is needed anyway."""
         mesh, status, sdf = self.model.reconstruct_with_field(image_rgb, intrinsics, hand,
                                                               previous, **depth_kw)
         if sdf is not None:
@@ -59,14 +64,23 @@ class GridRecorder:
         return getattr(self.model, name)
 
 
+FUSION_PENDING = 'fusion pending'  # GridRecorder's status: the mesh comes from the fused grid
+
+
 @dataclass
 class _TrackState:
-    """One side of one track: MediaPipe flips a hand's side now and then (a left fit's
-    c_T_w is mirrored), so each side keeps its own filters and fused object."""
+    """One track's filters and fused object. MediaPipe flips a hand's side now and then (a
+    left fit's c_T_w maps the mirrored wrist frame): the joint angles, scale and wrist position
+    stay filtered across a flip; the wrist rotation and the fused object restart."""
 
+    side: str
     smoother: HandSmoother
     fused: FusedObject
     last_stamp_s: float
+    mesh: ObjectMesh | None = None  # the fused grid's last mesh, camera frame ...
+    mesh_c_T_w: np.ndarray | None = None  # ... with the hand at this pose
+    mesh_status: str = ''
+    frames_since_mesh: int = 0
 
 
 class VideoPipeline:
@@ -80,12 +94,12 @@ class VideoPipeline:
         self.pipeline = pipeline
         self.config = config
         self.tracker = HandTracker(config.tracker)
-        self.states: dict[tuple[int, str], _TrackState] = {}  # (track id, side)
+        self.states: dict[int, _TrackState] = {}  # by track id
         self.recorder = None
         self.can_smooth = hasattr(pipeline, 'hand_result')
         model = getattr(pipeline, 'object_model', None)
         if (self.can_smooth and config.tracks and config.fusion.enabled and model is not None
-                and hasattr(model, 'reconstruct_with_field')):
+                and hasattr(model, 'predict_grid')):
             self.recorder = GridRecorder(model)
             pipeline.object_model = self.recorder
 
@@ -115,16 +129,20 @@ class VideoPipeline:
         assignment = self.tracker.update(result.hands, stamp_s)
         if assignment.reset:
             self.states.clear()
-        for key in [key for key in self.states if key[0] in assignment.ended]:
-            del self.states[key]
+        for track_id in assignment.ended:
+            self.states.pop(track_id, None)
         new_hands = {}
         for hand, track_id, new in zip(result.hands, assignment.track_ids, assignment.new):
-            key = (track_id, hand.handedness)
-            state = self.states.get(key)
+            state = self.states.get(track_id)
             if new or state is None:
-                state = _TrackState(HandSmoother(self.config.smoothing),
+                state = _TrackState(hand.handedness, HandSmoother(self.config.smoothing),
                                     FusedObject(self.config.fusion), stamp_s)
-                self.states[key] = state
+                self.states[track_id] = state
+            elif state.side != hand.handedness:
+                state.side = hand.handedness
+                state.smoother.restart_rotation()
+                state.fused.reset()
+                state.mesh = None
             new_hands[id(hand)] = self._smoothed(hand, track_id, state, stamp_s,
                                                  result.intrinsics)
             state.last_stamp_s = stamp_s
@@ -150,14 +168,24 @@ class VideoPipeline:
                 grid: tuple[np.ndarray, bool] | None) -> HandObject:
         """The object of `item` for the smoothed `hand`: fused when a grid was recorded, else
         the per-frame mesh moved with the hand."""
-        if grid is not None and self.config.fusion.enabled:
+        if grid is None or not self.config.fusion.enabled:
+            return HandObject(hand, _moved(item.mesh, item.hand.c_T_w, hand.c_T_w), item.status)
+        state = self.states[hand.track_id]
+        grid_values, mirrored = grid
+        fused = state.fused.add(grid_values, hand.articulation, hand.score,
+                                c_T_grid(item.hand.c_T_w, mirrored),
+                                c_T_grid(hand.c_T_w, mirrored))
+        if (state.mesh is None or state.fused.frames == 1
+                or state.frames_since_mesh + 1 >= self.config.fusion.mesh_every):
             from ihoi_core.sdf.object_model import grid_mesh
-            state = self.states[(hand.track_id, hand.handedness)]
-            fused = state.fused.add(grid[0], hand.articulation, hand.score)
             max_gap = self.recorder.model.config.max_gap_to_hand_m
-            mesh, status = grid_mesh(fused, hand, grid[1], max_gap)
-            return HandObject(hand, mesh, status)
-        return HandObject(hand, _moved(item.mesh, item.hand.c_T_w, hand.c_T_w), item.status)
+            state.mesh, state.mesh_status = grid_mesh(fused, hand, mirrored, max_gap)
+            state.mesh_c_T_w = np.asarray(hand.c_T_w, np.float64)
+            state.frames_since_mesh = 0
+            return HandObject(hand, state.mesh, state.mesh_status)
+        state.frames_since_mesh += 1
+        return HandObject(hand, _moved(state.mesh, state.mesh_c_T_w, hand.c_T_w),
+                          state.mesh_status)
 
 
 def _moved(mesh: ObjectMesh | None, c_T_w_old: np.ndarray, c_T_w_new: np.ndarray

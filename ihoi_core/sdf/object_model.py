@@ -143,34 +143,56 @@ class SDFObjectModel:
         test-time refinement: its image features are reused with the new hand, and the field is
         re-evaluated only at its surface (meshing.update_grid)."""
         cfg = self.config
-        grid = None
         if previous is not None:
             pose, mirrored = right_hand_pose(hand)
             if mirrored != previous.encoded.mirrored:
                 raise ValueError('previous field is of the other hand')
             encoded = EncodedHand(previous.encoded.features, hand_condition(pose), mirrored)
-            # None when the surface left the updated points: then start afresh below.
+            # None when the surface left the updated points: then start afresh.
             grid, _ = update_grid(self.sdf_function(encoded), previous.grid, cfg.chunk_size)
+            if grid is None:
+                grid = self._sparse_grid(encoded)
+            grid = self._with_depth(grid, encoded, hand, intrinsics, depth_m)
         else:
-            try:
-                encoded = self.encode(image_rgb, intrinsics, hand)
-            except HandTooCloseError as error:
-                return None, str(error), None
-        if grid is None:
-            sdf_fn = self.sdf_function(encoded)
-            grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution, cfg.levels,
-                                  cfg.band_factor, cfg.max_points)
-            if not (grid < 0).any() and cfg.fallback_band_factor != cfg.band_factor:
-                grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution,
-                                      cfg.levels, cfg.fallback_band_factor, cfg.max_points)
-        if depth_m is not None:  # the observed surface onto the mesh (depth_fusion.py)
-            grid = fuse_depth_into_grid(grid, np.asarray(hand.c_T_w, np.float64),
-                                        encoded.mirrored, depth_m, intrinsics,
-                                        hand.c_mesh_vertices)
+            grid, encoded, status = self.predict_grid(image_rgb, intrinsics, hand, depth_m)
+            if grid is None:
+                return None, status, None
         mesh, status = grid_mesh(grid, hand, encoded.mirrored, cfg.max_gap_to_hand_m)
         if mesh is None:
             return None, status, None
         return mesh, 'ok', FixedField(grid, np.asarray(hand.c_T_w, np.float64), encoded)
+
+    def predict_grid(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
+                     hand: HandResult, depth_m: np.ndarray | None = None
+                     ) -> tuple[np.ndarray | None, EncodedHand | None, str]:
+        """The predicted SDF on the meshing grid over the hand's normalized box (right-hand
+        view; normalized units), without meshing it: (grid, encoding, 'ok'), or None, None and
+        the reason. The video layer fuses these grids and meshes the fused one."""
+        try:
+            encoded = self.encode(image_rgb, intrinsics, hand)
+        except HandTooCloseError as error:
+            return None, None, str(error)
+        grid = self._with_depth(self._sparse_grid(encoded), encoded, hand, intrinsics, depth_m)
+        return grid, encoded, 'ok'
+
+    def _sparse_grid(self, encoded: EncodedHand) -> np.ndarray:
+        cfg = self.config
+        sdf_fn = self.sdf_function(encoded)
+        grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution, cfg.levels,
+                              cfg.band_factor, cfg.max_points)
+        if not (grid < 0).any() and cfg.fallback_band_factor != cfg.band_factor:
+            grid, _ = sparse_grid(sdf_fn, cfg.chunk_size, cfg.coarse_resolution, cfg.levels,
+                                  cfg.fallback_band_factor, cfg.max_points)
+        return grid
+
+    @staticmethod
+    def _with_depth(grid: np.ndarray, encoded: EncodedHand, hand: HandResult,
+                    intrinsics: CameraIntrinsics, depth_m: np.ndarray | None) -> np.ndarray:
+        """The observed surface onto the grid (depth_fusion.py), when there is depth."""
+        if depth_m is None:
+            return grid
+        return fuse_depth_into_grid(grid, np.asarray(hand.c_T_w, np.float64), encoded.mirrored,
+                                    depth_m, intrinsics, hand.c_mesh_vertices)
 
 
 def grid_mesh(grid: np.ndarray, hand: HandResult, mirrored: bool,

@@ -67,6 +67,10 @@ class _NoisySphere:
     def reconstruct(self, image_rgb, intrinsics, hand):
         return self.reconstruct_with_field(image_rgb, intrinsics, hand)[:2]
 
+    def predict_grid(self, image_rgb, intrinsics, hand, depth_m=None):
+        _, _, field = self.reconstruct_with_field(image_rgb, intrinsics, hand)
+        return field.grid, field.encoded, 'ok'
+
 
 def _video(frames, config=VideoConfig(), model=None):
     pipe = Pipeline(PipelineConfig(hand='all'), model, _Script(frames))
@@ -114,7 +118,7 @@ def test_the_fused_object_is_closer_to_the_sphere_than_each_frame():
         result = video(IMAGE, None, k / 30.0)
         assert result.object_status == 'ok'
     truth = _sphere_grid()
-    fused = video.states[(0, 'right')].fused
+    fused = video.states[0].fused
     assert fused.frames == 8
     near = np.abs(truth) < 0.2
 
@@ -129,7 +133,7 @@ def test_a_time_jump_starts_new_tracks_and_fusion():
     video = _video(frames, VideoConfig(fusion=FusionConfig(enabled=True)), _NoisySphere(rng))
     ids = [video(IMAGE, None, stamp).hands[0].track_id for stamp in (5.0, 5.033, 0.0, 0.033)]
     assert ids == [0, 0, 1, 1]
-    assert list(video.states) == [(1, 'right')] and video.states[(1, 'right')].fused.frames == 2
+    assert list(video.states) == [1] and video.states[1].fused.frames == 2
 
 
 def test_tracks_off_gives_the_per_image_results():
