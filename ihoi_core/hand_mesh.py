@@ -109,10 +109,14 @@ class HandMesh:
                         _rest_T_j_inv().to(dtype))
 
     def pose_np(self, articulation: np.ndarray, scale: float = 1.0) -> np.ndarray:
-        """(15, 3) -> (V, 3) float32 posed vertices, wrist frame."""
-        art = torch.as_tensor(np.asarray(articulation, np.float32).reshape(1, 15, 3))
-        with torch.no_grad():
-            return self.pose(art, scale)[0].numpy()
+        """(15, 3) -> (V, 3) float32 posed vertices, wrist frame: `pose` in numpy, whose
+        single-threaded loops are cheap for one hand (torch's thread pool is not, on busy
+        cores)."""
+        w_T_j, _ = forward_kinematics_np(articulation, 1.0)
+        skin_T = (w_T_j @ _rest_T_j_inv().numpy())[:, :3].reshape(NUM_JOINTS, 12)
+        vertex_T = np.einsum('vj,jm->vm', self.skin_weights, skin_T).reshape(-1, 3, 4)
+        w_vertices = np.einsum('vkl,vl->vk', vertex_T[..., :3], self.rest_vertices)
+        return ((w_vertices + vertex_T[..., 3]) * scale).astype(np.float32)
 
 
 @dataclass(frozen=True)

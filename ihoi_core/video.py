@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ihoi_core.fusion import FusedObject, FusionConfig, c_T_grid
+from ihoi_core.fusion import FusedObject, FusionConfig
 from ihoi_core.geometry import invert_transform
 from ihoi_core.hand_fit import HandFit, posed_keypoints, reprojection_error
 from ihoi_core.smoothing import HandSmoother, SmoothingConfig
@@ -80,6 +80,8 @@ class _TrackState:
     mesh: ObjectMesh | None = None  # the fused grid's last mesh, camera frame ...
     mesh_c_T_w: np.ndarray | None = None  # ... with the hand at this pose
     mesh_status: str = ''
+    mesh_grasp: int = -1  # the fused object's `resets` and `revision` when it was meshed
+    mesh_revision: int = -1
     frames_since_mesh: int = 0
 
 
@@ -172,15 +174,16 @@ class VideoPipeline:
             return HandObject(hand, _moved(item.mesh, item.hand.c_T_w, hand.c_T_w), item.status)
         state = self.states[hand.track_id]
         grid_values, mirrored = grid
-        fused = state.fused.add(grid_values, hand.articulation, hand.score,
-                                c_T_grid(item.hand.c_T_w, mirrored),
-                                c_T_grid(hand.c_T_w, mirrored))
-        if (state.mesh is None or state.fused.frames == 1
-                or state.frames_since_mesh + 1 >= self.config.fusion.mesh_every):
+        fused = state.fused.add(grid_values, hand.articulation, hand.score)
+        new_grasp = state.mesh is None or state.mesh_grasp != state.fused.resets
+        due = (state.mesh_revision != state.fused.revision
+               and state.frames_since_mesh + 1 >= self.config.fusion.mesh_every)
+        if new_grasp or due:
             from ihoi_core.sdf.object_model import grid_mesh
             max_gap = self.recorder.model.config.max_gap_to_hand_m
             state.mesh, state.mesh_status = grid_mesh(fused, hand, mirrored, max_gap)
             state.mesh_c_T_w = np.asarray(hand.c_T_w, np.float64)
+            state.mesh_grasp, state.mesh_revision = state.fused.resets, state.fused.revision
             state.frames_since_mesh = 0
             return HandObject(hand, state.mesh, state.mesh_status)
         state.frames_since_mesh += 1

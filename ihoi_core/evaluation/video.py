@@ -27,7 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from ihoi_core.evaluation.metrics import nearest_distances, point_metrics, sample_surface
+from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
+from ihoi_core.fusion import FusionConfig
 from ihoi_core.geometry import invert_transform, transform_points
+from ihoi_core.sdf.meshing import mesh_from_grid
 
 MATCH_FRACTION = 0.25  # a fit matches a true hand within this share of its keypoint box
 MAX_LAG = 6  # frames searched either way
@@ -43,8 +46,9 @@ class _Frame:
     articulation: np.ndarray
     c_T_w: np.ndarray
     track_id: int
-    raw_mesh: tuple | None  # (w_points (S, 3)) of the per-frame object, wrist frame
-    mesh: tuple | None  # the fused object, wrist frame
+    raw_mesh: np.ndarray | None  # (S, 3) surface points of the per-frame object, wrist frame
+    mesh: np.ndarray | None  # the fused object, wrist frame
+    grid: tuple | None = None  # (grid, mirrored) of the first hand in a steady grasp frame
 
 
 def second_difference_rms(series: np.ndarray, runs: list[slice]) -> float:
@@ -118,16 +122,27 @@ def _w_points(mesh, c_T_w: np.ndarray, rng: np.random.Generator) -> np.ndarray |
     return transform_points(invert_transform(np.asarray(c_T_w, np.float64)), c_points)
 
 
-def run_sequence(sequence, video, rng: np.random.Generator) -> tuple[list, list[float]]:
-    """Per true hand a list (per frame) of _Frame or None, and the update times (ms)."""
+def run_sequence(sequence, video, rng: np.random.Generator
+                 ) -> tuple[list, list[float], list[float]]:
+    """Per true hand a list (per frame) of _Frame or None, the update times (ms) and the times
+    of the per-frame meshing that fusion skips (ms, with fusion on)."""
+    from ihoi_core.sdf.object_model import grid_mesh
     n = len(sequence.images)
     frames = [[None] * n for _ in sequence.hands]
-    update_ms = []
+    update_ms, skipped_ms = [], []
     for k, image in enumerate(sequence.images):
         result = video.pipeline(image, sequence.intrinsics)
         grids = video.recorder.take() if video.recorder is not None else {}
         raw_hands = list(result.hands)
         raw_meshes = {id(item.hand): item.mesh for item in result.objects}
+        if grids:
+            start = time.perf_counter()
+            max_gap = video.recorder.model.config.max_gap_to_hand_m
+            for hand in raw_hands:
+                if id(hand) in grids and raw_meshes.get(id(hand)) is None:
+                    grid, mirrored = grids[id(hand)]
+                    raw_meshes[id(hand)] = grid_mesh(grid, hand, mirrored, max_gap)[0]
+            skipped_ms.append((time.perf_counter() - start) * 1000.0)
         start = time.perf_counter()
         video.update(result, k / sequence.fps, grids)
         update_ms.append((time.perf_counter() - start) * 1000.0)
@@ -137,11 +152,14 @@ def run_sequence(sequence, video, rng: np.random.Generator) -> tuple[list, list[
             if i is None:
                 continue
             raw, hand = raw_hands[i], result.hands[i]
-            frames[j][k] = _Frame(
+            frame = _Frame(
                 raw.articulation, raw.c_T_w, hand.articulation, hand.c_T_w, hand.track_id,
                 _w_points(raw_meshes.get(id(raw)), raw.c_T_w, rng),
                 _w_points(meshes.get(id(hand)), hand.c_T_w, rng))
-    return frames, update_ms
+            if j == 0 and sequence.grasped[k] and id(raw) in grids:
+                frame.grid = grids[id(raw)]
+            frames[j][k] = frame
+    return frames, update_ms, skipped_ms
 
 
 def hand_figures(truth, frames: list) -> dict:
@@ -193,10 +211,9 @@ def object_figures(sequence, frames: list) -> dict:
     for k in steady:
         w_truth = transform_points(sequence.w_T_o[k], sequence.o_surface)
         frame = frames[k]
-        if frame.raw_mesh is not None:
-            raw_f.append(point_metrics(frame.raw_mesh, w_truth)['f5'])
-        if frame.mesh is not None:
-            fused_f.append(point_metrics(frame.mesh, w_truth)['f5'])
+        for points, scores in ((frame.raw_mesh, raw_f), (frame.mesh, fused_f)):
+            if points is not None:
+                scores.append(point_metrics(points, w_truth)['f5'])
         if previous is not None:
             for now, before, changes in ((frame.raw_mesh, previous.raw_mesh, raw_change),
                                          (frame.mesh, previous.mesh, fused_change)):
@@ -207,8 +224,61 @@ def object_figures(sequence, frames: list) -> dict:
     mean = (lambda v: float(np.mean(v)) if v else float('nan'))
     return {'steady_frames': len(steady), 'f5_per_frame': mean(raw_f), 'f5_fused': mean(fused_f),
             'f5_fused_last': fused_f[-1] if fused_f else float('nan'),
+            'f5_best_frame': max(raw_f) if raw_f else float('nan'),
+            **bias_figures(sequence, [(k, frames[k].grid) for k in steady]),
             'mesh_change_per_frame_mm': mean(raw_change), 'mesh_change_fused_mm':
             mean(fused_change)}
+
+
+def sdf_at(grid: np.ndarray, mirrored: bool, w_points: np.ndarray) -> np.ndarray:
+    """(N,) SDF (metres) of a normalized-box grid (indexed [x, y, z]) at wrist-frame points,
+    trilinear; points outside the box take the nearest border value."""
+    import torch
+    n_points = (w_points @ np.diag([1.0, 1.0, -1.0]) if mirrored else w_points) - NORM_CENTER_W
+    n_points = n_points / NORM_HALF_SIZE_M
+    volume = torch.from_numpy(np.ascontiguousarray(grid, np.float32))[None, None]
+    coords = torch.from_numpy(np.ascontiguousarray(n_points[:, ::-1], np.float32))
+    values = torch.nn.functional.grid_sample(volume, coords.reshape(1, 1, 1, -1, 3),
+                                             padding_mode='border', align_corners=True)
+    return values.reshape(-1).numpy().astype(np.float64) * NORM_HALF_SIZE_M
+
+
+def bias_figures(sequence, grids: list[tuple[int, tuple | None]], points: int = 4000) -> dict:
+    """What averaging the per-frame grids can reach: their SDF at the true surface (wrist
+    frame, where the per-frame F@5 compares them), split into the part shared by all frames
+    (the bias, which the average keeps) and the frame-to-frame part (which it removes).
+    'within_5mm' is the share of the true surface where |SDF| < 5 mm: per frame, and of the
+    frames' mean field (the limit of an average over many frames). 'f5_mean_field': F@5 of
+    the mesh of that mean (truncated as the fusion does, every steady frame at weight 1, no
+    resets), against each frame's truth."""
+    rows = [(k, g) for k, g in grids if g is not None]
+    if len(rows) < 2:
+        return {}
+    step = max(len(sequence.o_surface) // points, 1)
+    o_points = sequence.o_surface[::step]
+    errors = np.stack([sdf_at(g[0], g[1], transform_points(sequence.w_T_o[k], o_points))
+                       for k, g in rows]) * 1000.0  # (K, P) mm; the truth is 0 there
+    bias = errors.mean(0)
+    rms = (lambda v: float(np.sqrt((v ** 2).mean())))
+    truncation = FusionConfig().truncation
+    mean_grid = np.mean([np.clip(g[0], -truncation, truncation) for _, g in rows], axis=0)
+    mirrored = rows[0][1][1]
+    f5 = []
+    mesh, _ = mesh_from_grid(mean_grid)
+    if mesh is not None and all(g[1] == mirrored for _, g in rows):
+        n_verts, faces = mesh
+        w_verts = n_verts.astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W
+        if mirrored:
+            w_verts, faces = w_verts @ np.diag([1.0, 1.0, -1.0]), faces[:, ::-1]
+        w_points = sample_surface(w_verts, faces, SURFACE_POINTS, np.random.default_rng(0))
+        f5 = [point_metrics(w_points, transform_points(sequence.w_T_o[k],
+                                                       sequence.o_surface))['f5']
+              for k, _ in rows]
+    return {'f5_mean_field': float(np.mean(f5)) if f5 else float('nan'),
+            'sdf_error_rms_mm': rms(errors), 'sdf_bias_rms_mm': rms(bias),
+            'sdf_deviation_rms_mm': rms(errors - bias),
+            'within_5mm_per_frame': float((np.abs(errors) < 5.0).mean()),
+            'within_5mm_mean_field': float((np.abs(bias) < 5.0).mean())}
 
 
 def evaluate_sequences(paths: list[Path], video_config, checkpoint: str = '',
@@ -226,7 +296,7 @@ def evaluate_sequences(paths: list[Path], video_config, checkpoint: str = '',
         for path in paths:
             sequence = load_sequence(path)
             video = VideoPipeline(pipeline, video_config)
-            frames, update_ms = run_sequence(sequence, video, rng)
+            frames, update_ms, skipped_ms = run_sequence(sequence, video, rng)
             if video.recorder is not None:
                 pipeline.object_model = video.recorder.model  # the next sequence wraps anew
             report['sequences'].append({
@@ -234,6 +304,7 @@ def evaluate_sequences(paths: list[Path], video_config, checkpoint: str = '',
                 'hands': [hand_figures(t, f) for t, f in zip(sequence.hands, frames)],
                 'object': object_figures(sequence, frames[0]),
                 'update_ms_median': float(np.median(update_ms)),
+                'skipped_mesh_ms_median': float(np.median(skipped_ms)) if skipped_ms else 0.0,
                 'update_ms_p90': float(np.percentile(update_ms, 90))})
     finally:
         pipeline.close()
@@ -258,11 +329,22 @@ def summary(sequences: list[dict]) -> dict:
            'id_switches': int(sum(h.get('id_switches', 0) for h in hands)),
            'id_switches_two_hands': int(sum(h.get('id_switches', 0) for s in sequences
                                             if len(s['hands']) > 1 for h in s['hands'])),
-           'update_ms_median': float(np.median([s['update_ms_median'] for s in sequences]))}
+           'update_ms_median': float(np.median([s['update_ms_median'] for s in sequences])),
+           'skipped_mesh_ms_median': float(np.median([s.get('skipped_mesh_ms_median', 0.0)
+                                                      for s in sequences]))}
     objects = [s['object'] for s in sequences if s['object']]
     if objects:
         out['f5_ratio'] = float(np.nanmean([o['f5_fused'] / o['f5_per_frame'] for o in objects
                                             if o['f5_per_frame'] > 0]))
+        out['f5_ratio_mean_field'] = float(np.nanmean(
+            [o.get('f5_mean_field', np.nan) / o['f5_per_frame'] for o in objects
+             if o['f5_per_frame'] > 0]))
+        out['f5_ratio_best_frame'] = float(np.nanmean(
+            [o['f5_best_frame'] / o['f5_per_frame'] for o in objects if o['f5_per_frame'] > 0]))
+        with_bias = [o for o in objects if 'sdf_bias_rms_mm' in o]
+        for key in ('sdf_error_rms_mm', 'sdf_bias_rms_mm', 'sdf_deviation_rms_mm',
+                    'within_5mm_per_frame', 'within_5mm_mean_field'):
+            out[key] = float(np.mean([o[key] for o in with_bias])) if with_bias else float('nan')
         out['mesh_change_ratio'] = float(np.nanmean(
             [o['mesh_change_fused_mm'] / o['mesh_change_per_frame_mm'] for o in objects]))
     return out
@@ -272,7 +354,8 @@ def format_report(report: dict) -> str:
     """A few lines per sequence and the summary against the goals."""
     lines = []
     for s in report['sequences']:
-        lines.append(f"{s['path']} ({s['kind']}): update {s['update_ms_median']:.1f} ms median")
+        lines.append(f"{s['path']} ({s['kind']}): update {s['update_ms_median']:.1f} ms median, "
+                     f"per-frame meshing skipped {s.get('skipped_mesh_ms_median', 0.0):.1f} ms")
         for h in s['hands']:
             if 'joint_jitter_raw' not in h:
                 lines.append(f"  {h['handedness']}: matched in {h['matched_frames']} frames")
@@ -292,7 +375,14 @@ def format_report(report: dict) -> str:
                          f"{o['f5_per_frame']:.3f}, fused {o['f5_fused']:.3f} (last "
                          f"{o['f5_fused_last']:.3f}); mesh change "
                          f"{o['mesh_change_per_frame_mm']:.2f}"
-                         f" -> {o['mesh_change_fused_mm']:.2f} mm")
+                         f" -> {o['mesh_change_fused_mm']:.2f} mm; mean field "
+                         f"{o.get('f5_mean_field', float('nan')):.3f}, best frame "
+                         f"{o['f5_best_frame']:.3f}; SDF at the true surface: error "
+                         f"{o.get('sdf_error_rms_mm', float('nan')):.1f} mm RMS = bias "
+                         f"{o.get('sdf_bias_rms_mm', float('nan')):.1f} + deviation "
+                         f"{o.get('sdf_deviation_rms_mm', float('nan')):.1f}; within 5 mm "
+                         f"{o.get('within_5mm_per_frame', float('nan')):.2f} per frame, "
+                         f"{o.get('within_5mm_mean_field', float('nan')):.2f} for the mean")
     m = report['summary']
     lines.append(f"summary over {m['hands']} hands: jitter ratio joints "
                  f"{m['joint_jitter_ratio']:.2f}, wrist {m['wrist_jitter_ratio']:.2f} (goal <= "
@@ -301,10 +391,17 @@ def format_report(report: dict) -> str:
                  f"{m['wrist_lag_raw']:+.2f}; filtered vs raw {m['joint_lag_vs_raw']:+.2f}, "
                  f"{m['wrist_lag_vs_raw']:+.2f}; goal <= 1); id switches {m['id_switches']} (two-"
                  f"hand sequences {m['id_switches_two_hands']}; goal 0); update "
-                 f"{m['update_ms_median']:.1f} ms/frame median (goal <= 10)")
+                 f"{m['update_ms_median']:.1f} ms/frame median (goal <= 10), per-frame meshing "
+                 f"skipped {m['skipped_mesh_ms_median']:.1f} ms")
     if 'f5_ratio' in m:
         lines.append(f"object: fused/per-frame F@5 {m['f5_ratio']:.2f} (goal >= 1.2), mesh "
-                     f"change ratio {m['mesh_change_ratio']:.2f} (goal <= 0.3)")
+                     f"change ratio {m['mesh_change_ratio']:.2f} (goal <= 0.3); ceiling: the mean "
+                     f"of all steady frames' grids {m['f5_ratio_mean_field']:.2f}x, the best "
+                     f"single frame {m['f5_ratio_best_frame']:.2f}x; SDF at the true "
+                     f"surface: bias {m['sdf_bias_rms_mm']:.1f} mm RMS, deviation "
+                     f"{m['sdf_deviation_rms_mm']:.1f} mm (of {m['sdf_error_rms_mm']:.1f}); "
+                     f"within 5 mm {m['within_5mm_per_frame']:.2f} per frame, "
+                     f"{m['within_5mm_mean_field']:.2f} for the mean field")
     return '\n'.join(lines)
 
 
