@@ -40,11 +40,27 @@ def test_a_large_articulation_change_resets():
     assert np.allclose(out, np.clip(_sphere_grid(0.3), -0.1, 0.1))
 
 
-def test_an_object_moved_in_the_hand_resets():
-    fused = FusedObject(FusionConfig(min_occupancy_iou=0.3))
-    fused.add(_sphere_grid(0.3, (-0.5, 0.0, 0.0)), np.zeros((15, 3)))
-    fused.add(_sphere_grid(0.3, (0.5, 0.0, 0.0)), np.zeros((15, 3)))  # no overlap
+def test_an_object_moved_in_the_hand_resets_after_three_frames_in_a_row():
+    fused = FusedObject(FusionConfig(min_occupancy_iou=0.3, min_low_overlap_frames=3))
+    before = fused.add(_sphere_grid(0.3, (-0.5, 0.0, 0.0)), np.zeros((15, 3)))
+    moved = _sphere_grid(0.3, (0.5, 0.0, 0.0))  # no overlap with the first
+    for _ in range(2):  # left out as outliers: the fused grid stays
+        assert np.array_equal(fused.add(moved, np.zeros((15, 3))), before)
+    assert fused.resets == 0 and fused.left_out == 2
+    out = fused.add(moved, np.zeros((15, 3)))
     assert fused.resets == 1 and fused.frames == 1
+    assert np.allclose(out, np.clip(moved, -0.1, 0.1))
+
+
+def test_a_single_outlier_is_left_out_and_the_grasp_goes_on():
+    fused = FusedObject(FusionConfig(min_occupancy_iou=0.3, min_low_overlap_frames=3))
+    sphere = _sphere_grid(0.5)
+    fused.add(sphere, np.zeros((15, 3)))
+    fused.add(_sphere_grid(0.2, (0.7, 0.0, 0.0)), np.zeros((15, 3)))  # a flicker elsewhere
+    out = fused.add(sphere, np.zeros((15, 3)))
+    assert fused.resets == 0 and fused.left_out == 1 and fused.frames == 2
+    assert np.allclose(out, np.clip(sphere, -0.1, 0.1))
+    assert fused.low_overlap_frames == 0  # the count starts again
 
 
 def test_the_weight_is_capped_so_old_frames_fade():

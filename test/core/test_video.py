@@ -2,19 +2,23 @@
 from types import SimpleNamespace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ihoi_core.fusion import FusionConfig
 from ihoi_core.hand_model import forward_kinematics_np
 from ihoi_core.mediapipe_hands import HandDetection
 from ihoi_core.pipeline import Pipeline, PipelineConfig
-from ihoi_core.sdf.config import InferenceConfig
+from ihoi_core.sdf.config import DecoderConfig, EncoderConfig, InferenceConfig, ModelConfig
+from ihoi_core.sdf.network import HandObjectSDF
 from ihoi_core.sdf.meshing import grid_axis
-from ihoi_core.sdf.object_model import grid_mesh
+from ihoi_core.sdf.object_model import SDFObjectModel, grid_mesh
 from ihoi_core.smoothing import SmoothingConfig
-from ihoi_core.video import VideoConfig, VideoPipeline
+from ihoi_core.video import FUSION_PENDING, VideoConfig, VideoPipeline
 
 IMAGE = np.zeros((480, 640, 3), np.uint8)
 RES = 17
+SMALL = ModelConfig(EncoderConfig(crop_size=64, stem_channels=8, stage_channels=(8, 16, 16, 16),
+                                  pixel_dim=4, global_dim=8), DecoderConfig(hidden=32))
 
 
 class _Script:
@@ -141,3 +145,51 @@ def test_tracks_off_gives_the_per_image_results():
     video = _video([[_detection('right', 0.0, rng)]], VideoConfig(tracks=False))
     result = video(IMAGE, None, 0.0)
     assert result.hands[0].track_id is None and 'video' not in result.timings_ms
+
+
+def test_a_side_flip_keeps_the_tracks_joint_filter_and_restarts_its_fusion():
+    rng = np.random.default_rng(8)
+    frames = [[_detection('right', 0.0, rng, 1.5)] for _ in range(10)]
+    flipped = _detection('right', 0.0, rng, 1.5)
+    frames.append([HandDetection(flipped.keypoints_2d, flipped.world_keypoints, 'left', 0.95)])
+    raw = _video(frames, VideoConfig(smoothing=SmoothingConfig(enabled=False)))
+    smooth = _video(frames, VideoConfig(fusion=FusionConfig(enabled=True)), _NoisySphere(rng))
+    for k in range(11):
+        a, b = raw(IMAGE, None, k / 30.0), smooth(IMAGE, None, k / 30.0)
+        if k == 9:
+            before = b.hands[0].articulation
+    assert b.hands[0].handedness == 'left' and b.hands[0].track_id == 0
+    # The flip's fit is filtered with the track's history, not passed through by a new filter.
+    step = np.abs(b.hands[0].articulation - before).mean()
+    assert step < 0.7 * np.abs(a.hands[0].articulation - before).mean()
+    assert list(smooth.states) == [0]
+    assert smooth.states[0].fused.resets == 1 and smooth.states[0].fused.frames == 1
+
+
+class _SphereField(SDFObjectModel):
+    """The real object stage with an analytic sphere in place of the network's field."""
+
+    def sdf_function(self, encoded):
+        return lambda p: (np.linalg.norm(p - np.array([0.2, 0.0, -0.1]), axis=1) - 0.4
+                          ).astype(np.float32)
+
+
+def test_fusing_without_the_per_frame_meshing_gives_the_per_frame_mesh():
+    rng = np.random.default_rng(9)
+    frames = [[_detection('right', 0.0, rng)] for _ in range(2)]
+    model = _SphereField(model=HandObjectSDF(SMALL))
+    video = _video(frames, VideoConfig(smoothing=SmoothingConfig(enabled=False),
+                                       fusion=FusionConfig(enabled=True)), model)
+    stage = video.pipeline(IMAGE, None)  # the pipeline alone: its object is left to fusion
+    assert stage.objects[0].mesh is None and stage.objects[0].status == FUSION_PENDING
+    video.recorder.take()
+    result = video(IMAGE, None, 0.0)
+    fused = result.objects[0].mesh
+    hand = result.hands[0]
+    per_frame, status = model.reconstruct(IMAGE, result.intrinsics, hand)
+    assert status == 'ok' and result.object_status == 'ok'
+    d_ab = cKDTree(per_frame.c_vertices).query(fused.c_vertices)[0]
+    d_ba = cKDTree(fused.c_vertices).query(per_frame.c_vertices)[0]
+    assert max(d_ab.max(), d_ba.max()) < 1e-4  # metres: the same surface
+    assert abs(len(fused.c_vertices) - len(per_frame.c_vertices)) < 0.02 * len(
+        per_frame.c_vertices)
