@@ -9,8 +9,9 @@ In one process (real rclpy, no ROS install): the real `IhoiNode`, a player publi
 the node's output topics. The player sends a frame, waits for the node's answer, then sends the
 next, so the live node's latest-frame queue drops nothing. Written to the output folder: `bag/`
 (a rosbag2 with the input topics and the node's outputs, stamped with the input's time: open it in
-Foxglove), `frames/NNNNNN.png` (the node's debug image per frame), `summary.json` and
-`contact_sheet.png`. The end of the output says plainly in which frames MediaPipe saw a hand.
+Foxglove), `frames/NNNNNN.png` (the node's debug image per frame), `summary.json` (per frame
+also each hand's track id and side, from ~/hand_tracks) and `contact_sheet.png`. The end of
+the output says plainly in which frames MediaPipe saw a hand.
 """
 from __future__ import annotations
 
@@ -123,14 +124,19 @@ class Recorder:
 def _frame_record(index: int, answer: dict[str, list[bytes]], frames_dir: Path) -> dict:
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import Image
+    from visualization_msgs.msg import MarkerArray
 
     from ihoi_ros.image_conversion import image_to_rgb
     record = {'frame': index, 'answered': bool(answer), 'overlay': ''}
-    # A frame's last Marker on each topic is id 0, the largest hand's (result_messages.py).
+    # A frame's last Marker on each topic is the chosen hand's (result_messages.py).
     hand = next((d[-1] for t, d in answer.items() if t.endswith('/hand_mesh')), None)
     obj = next((d[-1] for t, d in answer.items() if t.endswith('/object_mesh')), None)
     record['hand'] = hand is not None and marker_action(hand) != _MARKER_DELETE
     record['object'] = obj is not None and marker_action(obj) != _MARKER_DELETE
+    # The track id and side of each hand (~/hand_tracks, the chosen hand first).
+    tracks = next((d[-1] for t, d in answer.items() if t.endswith('/hand_tracks')), None)
+    record['tracks'] = [] if tracks is None else [
+        [m.id, m.text] for m in deserialize_message(tracks, MarkerArray).markers]
     debug = next((d[-1] for t, d in answer.items() if t.endswith('/debug_image')), None)
     if debug is not None:
         overlay = image_to_rgb(deserialize_message(debug, Image))
@@ -241,7 +247,8 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
         writer.close({'ihoi.tool': 'ihoi_ros.demo', 'ihoi.input': str(bag_path)})
     summary = {'input': str(bag_path), 'image_topic': image_topic, 'frames': records,
                'with_hand': sum(r['hand'] for r in records),
-               'with_object': sum(r['object'] for r in records)}
+               'with_object': sum(r['object'] for r in records),
+               'track_ids': sorted({t[0] for r in records for t in r['tracks']})}
     (output / 'summary.json').write_text(json.dumps(summary, indent=1))
     if records:
         contact_sheet(records, output / 'contact_sheet.png')
@@ -270,6 +277,9 @@ def report(summary: dict, bundled: bool, output: Path) -> str:
                      'images or bag instead:\n'
                      '  python -m ihoi_ros.demo --output out/mine --images photo1.jpg ...\n'
                      '  python -m ihoi_ros.demo --output out/mine --bag BAG --image-topic T')
+    if summary.get('track_ids'):
+        lines.append(f'track ids (Marker ids, ~/hand_tracks): '
+                     f'{", ".join(map(str, summary["track_ids"]))}')
     lines.append(f'object meshes: {summary["with_object"]} frames'
                  + ('' if summary['with_object'] else ' (no object model weights installed: '
                     'hands only)'))

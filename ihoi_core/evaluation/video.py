@@ -34,7 +34,7 @@ from ihoi_core.sdf.meshing import mesh_from_grid
 
 MATCH_FRACTION = 0.25  # a fit matches a true hand within this share of its keypoint box
 MAX_LAG = 6  # frames searched either way
-SURFACE_POINTS = 20000  # per mesh: dense enough that resampling one mesh changes little
+SURFACE_POINTS = 20000  # per sampling of a mesh (two samplings are ~1 mm apart: the floor)
 
 
 @dataclass
@@ -116,9 +116,11 @@ def match_truth(true_keypoints: list[np.ndarray], hands: list) -> list[int | Non
 
 
 def _w_points(mesh, c_T_w: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+    """(2 SURFACE_POINTS, 3) wrist-frame points on a camera-frame mesh: two independent
+    samplings, whose distance is the sampling floor of the mesh-change measure."""
     if mesh is None or len(mesh.faces) == 0:
         return None
-    c_points = sample_surface(mesh.c_vertices, mesh.faces, SURFACE_POINTS, rng)
+    c_points = sample_surface(mesh.c_vertices, mesh.faces, 2 * SURFACE_POINTS, rng)
     return transform_points(invert_transform(np.asarray(c_T_w, np.float64)), c_points)
 
 
@@ -206,20 +208,23 @@ def object_figures(sequence, frames: list) -> dict:
     steady = [k for k in np.flatnonzero(sequence.grasped) if frames[k] is not None]
     if not len(sequence.o_surface) or not steady:
         return {}
-    raw_f, fused_f, raw_change, fused_change = [], [], [], []
+    raw_f, fused_f, raw_change, fused_change, raw_floor, fused_floor = [], [], [], [], [], []
     previous = None
     for k in steady:
         w_truth = transform_points(sequence.w_T_o[k], sequence.o_surface)
         frame = frames[k]
         for points, scores in ((frame.raw_mesh, raw_f), (frame.mesh, fused_f)):
             if points is not None:
-                scores.append(point_metrics(points, w_truth)['f5'])
+                scores.append(point_metrics(points[:SURFACE_POINTS], w_truth)['f5'])
         if previous is not None:
-            for now, before, changes in ((frame.raw_mesh, previous.raw_mesh, raw_change),
-                                         (frame.mesh, previous.mesh, fused_change)):
+            for now, before, changes, floors in (
+                    (frame.raw_mesh, previous.raw_mesh, raw_change, raw_floor),
+                    (frame.mesh, previous.mesh, fused_change, fused_floor)):
                 if now is not None and before is not None:
-                    d_ab, d_ba = nearest_distances(now, before), nearest_distances(before, now)
-                    changes.append(500.0 * (d_ab.mean() + d_ba.mean()))
+                    n = SURFACE_POINTS
+                    changes.append(chamfer_mm(now[:n], before[:n]))
+                    floors.append(0.5 * (chamfer_mm(now[:n], now[n:])
+                                         + chamfer_mm(before[:n], before[n:])))
         previous = frame
     mean = (lambda v: float(np.mean(v)) if v else float('nan'))
     return {'steady_frames': len(steady), 'f5_per_frame': mean(raw_f), 'f5_fused': mean(fused_f),
@@ -227,7 +232,14 @@ def object_figures(sequence, frames: list) -> dict:
             'f5_best_frame': max(raw_f) if raw_f else float('nan'),
             **bias_figures(sequence, [(k, frames[k].grid) for k in steady]),
             'mesh_change_per_frame_mm': mean(raw_change), 'mesh_change_fused_mm':
-            mean(fused_change)}
+            mean(fused_change), 'mesh_change_floor_per_frame_mm': mean(raw_floor),
+            'mesh_change_floor_fused_mm': mean(fused_floor)}
+
+
+def chamfer_mm(a_points: np.ndarray, b_points: np.ndarray) -> float:
+    """Symmetric mean nearest distance of two point sets (metres), in mm."""
+    return 500.0 * (nearest_distances(a_points, b_points).mean()
+                    + nearest_distances(b_points, a_points).mean())
 
 
 def sdf_at(grid: np.ndarray, mirrored: bool, w_points: np.ndarray) -> np.ndarray:
@@ -345,6 +357,12 @@ def summary(sequences: list[dict]) -> dict:
         for key in ('sdf_error_rms_mm', 'sdf_bias_rms_mm', 'sdf_deviation_rms_mm',
                     'within_5mm_per_frame', 'within_5mm_mean_field'):
             out[key] = float(np.mean([o[key] for o in with_bias])) if with_bias else float('nan')
+        # Above the sampling floor (two samplings of one mesh are ~1 mm apart at 20000 points):
+        # the change of the surfaces themselves.
+        out['mesh_change_ratio_above_floor'] = float(np.nanmean(
+            [max(o['mesh_change_fused_mm'] - o['mesh_change_floor_fused_mm'], 0.0)
+             / (o['mesh_change_per_frame_mm'] - o['mesh_change_floor_per_frame_mm'])
+             for o in objects]))
         out['mesh_change_ratio'] = float(np.nanmean(
             [o['mesh_change_fused_mm'] / o['mesh_change_per_frame_mm'] for o in objects]))
     return out
@@ -375,7 +393,9 @@ def format_report(report: dict) -> str:
                          f"{o['f5_per_frame']:.3f}, fused {o['f5_fused']:.3f} (last "
                          f"{o['f5_fused_last']:.3f}); mesh change "
                          f"{o['mesh_change_per_frame_mm']:.2f}"
-                         f" -> {o['mesh_change_fused_mm']:.2f} mm; mean field "
+                         f" -> {o['mesh_change_fused_mm']:.2f} mm (sampling floor "
+                         f"{o['mesh_change_floor_per_frame_mm']:.2f}, "
+                         f"{o['mesh_change_floor_fused_mm']:.2f}); mean field "
                          f"{o.get('f5_mean_field', float('nan')):.3f}, best frame "
                          f"{o['f5_best_frame']:.3f}; SDF at the true surface: error "
                          f"{o.get('sdf_error_rms_mm', float('nan')):.1f} mm RMS = bias "
@@ -395,7 +415,8 @@ def format_report(report: dict) -> str:
                  f"skipped {m['skipped_mesh_ms_median']:.1f} ms")
     if 'f5_ratio' in m:
         lines.append(f"object: fused/per-frame F@5 {m['f5_ratio']:.2f} (goal >= 1.2), mesh "
-                     f"change ratio {m['mesh_change_ratio']:.2f} (goal <= 0.3); ceiling: the mean "
+                     f"change ratio {m['mesh_change_ratio']:.2f}, above the sampling floor "
+                     f"{m['mesh_change_ratio_above_floor']:.2f} (goal <= 0.3); ceiling: the mean "
                      f"of all steady frames' grids {m['f5_ratio_mean_field']:.2f}x, the best "
                      f"single frame {m['f5_ratio_best_frame']:.2f}x; SDF at the true "
                      f"surface: bias {m['sdf_bias_rms_mm']:.1f} mm RMS, deviation "
