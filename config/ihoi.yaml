@@ -58,7 +58,7 @@ ihoi_node:
     # One Euro cutoff rise with speed: higher = less lag in motion (0 to 100)
     smoothing_beta: 0.2
     # Fuse each track's object over a steady grasp; SDF average in the wrist frame
-    fuse_object: false
+    fuse_object: true
     # Publish ~/debug_image; drawn only while something subscribes (dynamic)
     publish_debug_image: true
     # Budget of a second MediaPipe pass on tiles, milliseconds; runs when no hand or only a small

@@ -36,9 +36,9 @@ class PipelineSettings:
     smoothing: bool = True  # smooth each track's joints, wrist pose and scale
     smoothing_min_cutoff_hz: float = 4.0  # One Euro cutoff at rest: lower = smoother, more lag
     smoothing_beta: float = 0.2  # One Euro cutoff rise with speed: higher = less lag in motion
-    # Fuse each track's object over a steady grasp; off: measured worse than per frame
-    # (docs/video.md).
-    fuse_object: bool = False
+    # Fuse each track's object over a steady grasp: as accurate as per frame, a third of the
+    # flicker, cheaper per frame (docs/video.md).
+    fuse_object: bool = True
 
     def pipeline_config(self):
         """The PipelineConfig these settings give (ValueError for a bad hand or hand length)."""
