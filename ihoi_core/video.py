@@ -20,6 +20,7 @@ from ihoi_core.types import (CameraIntrinsics, HandObject, HandResult, ObjectMes
                              PipelineResult)
 
 _MIN_DT_S = 1e-3  # frames with the same stamp are filtered as 1 ms apart
+FUSION_PENDING = 'fusion pending'  # GridRecorder's status: the mesh comes from the fused grid
 
 
 @dataclass(frozen=True)
@@ -62,9 +63,6 @@ class GridRecorder:
 
     def __getattr__(self, name):  # warm_up, config, ...
         return getattr(self.model, name)
-
-
-FUSION_PENDING = 'fusion pending'  # GridRecorder's status: the mesh comes from the fused grid
 
 
 @dataclass
