@@ -109,10 +109,14 @@ class HandMesh:
                         _rest_T_j_inv().to(dtype))
 
     def pose_np(self, articulation: np.ndarray, scale: float = 1.0) -> np.ndarray:
-        """(15, 3) -> (V, 3) float32 posed vertices, wrist frame."""
-        art = torch.as_tensor(np.asarray(articulation, np.float32).reshape(1, 15, 3))
-        with torch.no_grad():
-            return self.pose(art, scale)[0].numpy()
+        """(15, 3) -> (V, 3) float32 posed vertices, wrist frame: `pose` in numpy, whose
+        single-threaded loops are cheap for one hand (torch's thread pool is not, on busy
+        cores)."""
+        w_T_j, _ = forward_kinematics_np(articulation, 1.0)
+        skin_T = (w_T_j @ _rest_T_j_inv().numpy())[:, :3].reshape(NUM_JOINTS, 12)
+        vertex_T = np.einsum('vj,jm->vm', self.skin_weights, skin_T).reshape(-1, 3, 4)
+        w_vertices = np.einsum('vkl,vl->vk', vertex_T[..., :3], self.rest_vertices)
+        return ((w_vertices + vertex_T[..., 3]) * scale).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -126,8 +130,11 @@ class Skinning:
     def pose(self, w_T_j: torch.Tensor, scale: torch.Tensor | float = 1.0) -> torch.Tensor:
         """Posed vertices (B, V, 3) from joint frames w_T_j (B, 16, 4, 4) at scale 1."""
         skin_T = (w_T_j @ self.rest_T_j_inv)[:, :, :3]  # (B, 16, 3, 4) rest -> posed, per bone
-        per_bone = skin_T @ self.rest_vertices_h.T  # (B, 16, 3, V): each vertex moved by each bone
-        posed = torch.einsum('vj,bjkv->bvk', self.weights, per_bone)  # blended by the weights
+        # Blend the bones' transforms per vertex first, then move each vertex once: the same
+        # sum as moving every vertex by every bone, at a twentieth of the cost.
+        batch, bones = skin_T.shape[:2]
+        vertex_T = (self.weights @ skin_T.reshape(batch, bones, 12)).reshape(batch, -1, 3, 4)
+        posed = (vertex_T @ self.rest_vertices_h[None, :, :, None])[..., 0]  # (B, V, 3)
         scale_t = torch.as_tensor(scale, dtype=posed.dtype).reshape(-1, 1, 1)
         return posed * scale_t
 
