@@ -43,6 +43,10 @@ class ModelConfig:
     conditioning: str = 'joints'  # 'joints' (ours), 'none' (PIFu-like), 'raw_pose' (45 params)
     point_frequencies: int = 6  # positional-encoding octaves of the normalized-frame point
     joint_frequencies: int = 1  # positional-encoding octaves of the 15 joint-frame coordinates
+    # An aligned depth image as a second input (network.py): two crop channels for the encoder
+    # and, per point, its depth behind the observed surface. Off: the RGB-only network.
+    depth_inputs: bool = False
+    depth_clamp: float = 1.0  # clamp of both depth inputs, normalized units (x 0.12 m)
 
     def __post_init__(self):
         if self.conditioning not in CONDITIONINGS:
@@ -73,6 +77,9 @@ class AugmentConfig:
     crop_scale_jitter: float = 0.1  # crop side multiplied by U(1 - j, 1 + j)
     crop_shift_jitter: float = 0.05  # crop centre shifted by U(-j, j) times its side
     color_jitter: float = 0.2  # brightness, contrast and per-channel gain in U(1 - j, 1 + j)
+    # Depth models only: the share of samples trained without depth (one network for RGB and
+    # RGB-D); the others see the sensor model's reading (data/depth_sensor.py) of the clean depth.
+    depth_absent_probability: float = 0.3
 
 
 @dataclass(frozen=True)

@@ -33,11 +33,13 @@ class BasicBlock(nn.Module):
 class ImageEncoder(nn.Module):
     """Crop (B, 3, S, S) in [0, 1] -> pyramid levels [(B, out_dim, S/4, S/4), (.., S/8), ...]
     one per stage (each stage's output through a 1x1 convolution), and a global feature
-    (B, global_dim)."""
+    (B, global_dim). `extra_channels` more input channels (already normalized) may follow the
+    RGB ones, such as the depth channels of network.py."""
 
-    def __init__(self, cfg: EncoderConfig, out_dim: int):
+    def __init__(self, cfg: EncoderConfig, out_dim: int, extra_channels: int = 0):
         super().__init__()
-        self.stem = nn.Sequential(nn.Conv2d(3, cfg.stem_channels, 5, 2, 2, bias=False),
+        self.stem = nn.Sequential(nn.Conv2d(3 + extra_channels, cfg.stem_channels, 5, 2, 2,
+                                            bias=False),
                                   nn.BatchNorm2d(cfg.stem_channels), nn.ReLU(inplace=True))
         stages, cin = [], cfg.stem_channels
         for cout in cfg.stage_channels:
@@ -49,8 +51,13 @@ class ImageEncoder(nn.Module):
         self.lateral = nn.ModuleList(nn.Conv2d(c, out_dim, 1) for c in cfg.stage_channels)
         self.global_fc = nn.Linear(cfg.stage_channels[-1], cfg.global_dim)
 
-    def forward(self, image: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
-        x = self.stem((image - _MEAN) / _STD)
+    def forward(self, image: torch.Tensor, extra: torch.Tensor | None = None
+                ) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """image: (B, 3, S, S) RGB in [0, 1]; extra: (B, extra_channels, S, S) or None."""
+        x = (image - _MEAN) / _STD
+        if extra is not None:
+            x = torch.cat([x, extra.to(x.dtype)], 1)
+        x = self.stem(x)
         levels = []
         for stage, lateral in zip(self.stages, self.lateral):
             x = stage(x)

@@ -6,6 +6,8 @@ share of the first layer and of the skip layer is folded, per image and hand, in
 weight. The first layer and the skip layer's per-point half then run as one matrix product, so
 neither the skip layer's input nor the linear parts are ever concatenated, and all the sines and
 cosines come from one affine map of the point. Results equal model.query to float rounding.
+A depth model's two per-point depth inputs (network.py) are not affine in the point: they are
+computed as model.query does and join the product as ordinary columns.
 """
 from __future__ import annotations
 
@@ -18,7 +20,8 @@ from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.hand_model import NUM_ARTICULATED
 from ihoi_core.sdf.articulation import HandCondition, point_input_dims
 from ihoi_core.sdf.encoder import sample_levels
-from ihoi_core.sdf.network import HandObjectSDF, ImageFeatures
+from ihoi_core.sdf.network import (DEPTH_CHANNELS, HandObjectSDF, ImageFeatures,
+                                   observed_depth_inputs)
 
 
 class FoldedQuery:
@@ -45,6 +48,8 @@ class FoldedQuery:
         assert sum(d for _, d in roles) == sum(point_input_dims(cfg))
         enc = cfg.encoder
         roles += [('pixel', enc.pixel_dim * len(enc.stage_channels))]
+        if cfg.depth_inputs:
+            roles += [('observed', DEPTH_CHANNELS)]
         self.cols: dict[str, list[int]] = {}
         start = 0
         for role, dim in roles:
@@ -109,6 +114,12 @@ class FoldedQuery:
         uvw = torch.baddbmm(uv_offset, n_points, uv_map)
         crop_uv = uvw[..., :2] / uvw[..., 2:].clamp_min(1e-3)
         pixel = sample_levels(features.levels, crop_uv, features.crop_size)
+        if model.cfg.depth_inputs:  # the camera depth is affine in n_points too
+            depth_map = NORM_HALF_SIZE_M * c_R_w[:, 2][:, :, None]  # (B, 3, 1)
+            depth_offset = (centre @ c_R_w[:, 2].T)[:, None, None] + c_t_w[:, 2, None, None]
+            c_depth = torch.baddbmm(depth_offset, n_points, depth_map)[..., 0]
+            pixel = pixel + [observed_depth_inputs(c_depth, crop_uv, features.depth_crop,
+                                                   features.crop_size, model.cfg.depth_clamp)]
         joint_map = self._joint_map(hand, dtype) if self.joints else None
         G, g = self._angles_map(joint_map, n_points.shape[0], dtype)
         angles = torch.baddbmm(g, n_points, G)
@@ -129,8 +140,8 @@ class FoldedQuery:
                   else features.global_feature)
         bias = bias + torch.cat([dec.sample_in(sample), dec.sample_skip(sample)], 1)
         fixed = [w_in[:, self.cols.get(role, [])][None].expand(len(w_n), -1, -1)
-                 for role in ('sin', 'cos', 'pixel')]
-        weight = torch.cat([fixed[0], fixed[1], w_n, fixed[2]], 2)
+                 for role in ('sin', 'cos', 'pixel', 'observed')]
+        weight = torch.cat([fixed[0], fixed[1], w_n, fixed[2], fixed[3]], 2)
         trig = [torch.sin(angles), torch.cos(angles)] if angles.shape[-1] else []
         return torch.cat(trig + [n_points] + pixel, -1), weight, bias
 

@@ -19,6 +19,7 @@ from ihoi_core.sdf import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.crop import project
+from ihoi_core.sdf.depth_crop import crop_depth
 from ihoi_core.sdf.depth_fusion import fuse_depth_into_grid
 from ihoi_core.sdf.folded_query import FoldedQuery
 from ihoi_core.sdf.hand_view import (MIRROR_WRIST, Pose, hand_crop, model_keypoints_c,
@@ -78,9 +79,10 @@ class SDFObjectModel:
             self.sdf_function(EncodedHand(features, hand, False))(points)
 
     def encode(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics,
-               hand: HandResult) -> EncodedHand:
+               hand: HandResult, depth_m: np.ndarray | None = None) -> EncodedHand:
         """Crop around the hand and run the image encoder once (HandTooCloseError for a hand
-        at or behind the camera)."""
+        at or behind the camera). depth_m: the aligned depth (H, W) metres, 0 = no reading,
+        read only by a depth model (ModelConfig.depth_inputs)."""
         image, K, pose, mirrored = right_hand_view(image_rgb, intrinsics.K, hand)
         c_keypoints = model_keypoints_c([pose])[0]
         depth = float(c_keypoints[:, 2].min())
@@ -91,9 +93,15 @@ class SDFObjectModel:
         crop, crop_K = hand_crop(image, K, pose, enc.crop_size, enc.crop_scale,
                                  uv=project(K, c_keypoints))
         image_t = torch.from_numpy(crop).permute(2, 0, 1)[None].float() / 255.0
+        condition = hand_condition(pose)
+        depth_t = None
+        if self.model.cfg.depth_inputs and depth_m is not None:
+            view_m = depth_m[:, ::-1] if mirrored else depth_m  # as right_hand_view's image
+            depth_t = torch.from_numpy(crop_depth(view_m, K, crop_K, enc.crop_size))[None, None]
         with torch.no_grad():
-            features = self.model.encode(image_t, torch.tensor(crop_K[None], dtype=torch.float32))
-        return EncodedHand(features, hand_condition(pose), mirrored)
+            features = self.model.encode(image_t, torch.tensor(crop_K[None], dtype=torch.float32),
+                                         depth_t, condition)
+        return EncodedHand(features, condition, mirrored)
 
     def sdf_function(self, encoded: EncodedHand):
         """A numpy callable (N, 3) normalized points -> (N,) SDF, normalized units.
@@ -155,7 +163,7 @@ class SDFObjectModel:
             grid, _ = update_grid(self.sdf_function(encoded), previous.grid, cfg.chunk_size)
         else:
             try:
-                encoded = self.encode(image_rgb, intrinsics, hand)
+                encoded = self.encode(image_rgb, intrinsics, hand, depth_m)
             except HandTooCloseError as error:
                 return None, str(error), None
         if grid is None:

@@ -28,6 +28,12 @@ def register(subparsers) -> None:
     t.add_argument('--articulation-jitter', type=float,
                    help='Gaussian noise on each articulation parameter, radians '
                    '(default AugmentConfig.articulation_sigma_rad)')
+    t.add_argument('--depth-inputs', action='store_true',
+                   help='the RGB-D variant: the network also reads the aligned depth '
+                   '(ModelConfig.depth_inputs), trained with the sensor model and sometimes none')
+    t.add_argument('--depth-absent-probability', type=float,
+                   help='share of samples trained without depth, with --depth-inputs '
+                   '(default AugmentConfig.depth_absent_probability)')
     t.add_argument('--no-resume', action='store_true', help='start over even if a checkpoint '
                    'exists (it is overwritten)')
     t.set_defaults(func=_train)
@@ -40,8 +46,10 @@ def _train(args) -> int:
                          batch_size=args.batch_size, points_per_sample=args.points,
                          learning_rate=args.lr, seed=args.seed, threads=args.threads,
                          checkpoint_every=args.checkpoint_every,
-                         **{'augment.articulation_sigma_rad': args.articulation_jitter})
-    model_cfg = replace(ModelConfig(), conditioning=args.conditioning)
+                         **{'augment.articulation_sigma_rad': args.articulation_jitter,
+                            'augment.depth_absent_probability': args.depth_absent_probability})
+    model_cfg = replace(ModelConfig(), conditioning=args.conditioning,
+                        depth_inputs=args.depth_inputs)
     latest = train(args.data, args.out, model_cfg, cfg, resume=not args.no_resume)
     export_weights(latest, args.out / 'weights.pt')
     print(f'weights: {args.out / "weights.pt"}; curves: {args.out / "loss_curves.png"}')

@@ -4,10 +4,14 @@ into the conditioning hand's normalized frame.
 
 Samples are held compactly in memory: the PNG bytes of the image and `points_kept_per_sample`
 labelled points in float16 (the stored near-surface/uniform mix is kept by sampling uniformly).
+For a depth model also the clean depth as a 16-bit PNG in millimetres; each batch passes it
+through the sensor model (data/depth_sensor.py), or drops it with
+AugmentConfig.depth_absent_probability.
 """
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +21,9 @@ import torch
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.geometry import axis_angle_to_matrix_np, invert_transform
+from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth
 from ihoi_core.sdf.config import AugmentConfig
+from ihoi_core.sdf.depth_crop import crop_depth
 from ihoi_core.sdf.hand_view import Pose, hand_crop, model_keypoints_uv
 from ihoi_core.sdf.network import HandCondition
 from ihoi_core.training.losses import Batch
@@ -40,6 +46,27 @@ class CompactSample:
     sdf_m: np.ndarray  # (M,) float16 metres
     object_id: str
     family: str
+    depth_png: bytes | None = None  # clean depth, uint16 millimetres PNG, 0 = background
+
+
+DEPTH_PNG_UNIT_M = 0.001  # the unit of CompactSample.depth_png
+
+
+def encode_depth_png(depth_m: np.ndarray) -> bytes:
+    """(H, W) metres, 0 = background -> 16-bit PNG bytes in DEPTH_PNG_UNIT_M (beyond 65 m:
+    background)."""
+    units = np.round(np.asarray(depth_m, np.float64) / DEPTH_PNG_UNIT_M)
+    units[~(units <= np.iinfo(np.uint16).max) | (units < 0)] = 0
+    ok, buf = cv2.imencode('.png', units.astype(np.uint16))
+    if not ok:
+        raise RuntimeError('PNG encoding of a depth image failed')
+    return buf.tobytes()
+
+
+def decode_depth_png(data: bytes) -> np.ndarray:
+    """encode_depth_png's bytes -> (H, W) float32 metres."""
+    units = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    return units.astype(np.float32) * np.float32(DEPTH_PNG_UNIT_M)
 
 
 def split_shards(data_dir: Path, split: str | None) -> list[Path]:
@@ -61,14 +88,20 @@ def split_shards(data_dir: Path, split: str | None) -> list[Path]:
 
 
 def load_compact(data_dir: Path, split: str | None, points_kept: int,
-                 rng: np.random.Generator) -> list[CompactSample]:
+                 rng: np.random.Generator, with_depth: bool = False) -> list[CompactSample]:
     """Read the shards of one split. Reads the shard columns directly (the layout documented in
-    ihoi_core/data/format.py) to keep each image as its PNG bytes instead of decoding it."""
+    ihoi_core/data/format.py) to keep each image as its PNG bytes instead of decoding it.
+    with_depth: keep the clean depth too (a shard without it trains without depth, warned)."""
     out = []
     for path in split_shards(data_dir, split):
         with np.load(path, allow_pickle=True) as data:
             cols = {k: data[k] for k in data.files}
+        if with_depth and 'depth' not in cols:
+            warnings.warn(f'{path} has no depth column (made before depth was stored): its '
+                          f'samples train without depth', RuntimeWarning)
         for i in range(len(cols['object_id'])):
+            depth_png = (encode_depth_png(cols['depth'][i]) if with_depth and 'depth' in cols
+                         else None)
             n = len(cols['sdf'][i])
             keep = rng.choice(n, size=min(points_kept, n), replace=False)
             out.append(CompactSample(
@@ -79,7 +112,7 @@ def load_compact(data_dir: Path, split: str | None, points_kept: int,
                 cols['mp_c_T_w'][i].astype(np.float64), float(cols['mp_hand_scale'][i]),
                 cols['n_points'][i][keep].astype(np.float16),
                 cols['sdf'][i][keep].astype(np.float16), str(cols['object_id'][i]),
-                str(cols['family'][i])))
+                str(cols['family'][i]), depth_png))
     return out
 
 
@@ -109,8 +142,10 @@ def to_hand_frame(n_points: np.ndarray, true_c_T_w: np.ndarray, c_T_w: np.ndarra
 
 
 def collate(crops: list[np.ndarray], crop_Ks: list[np.ndarray], n_points: list[np.ndarray],
-            sdf_n: list[np.ndarray], poses: list[Pose]) -> Batch:
-    """Stack per-sample numpy arrays into a float32 Batch."""
+            sdf_n: list[np.ndarray], poses: list[Pose],
+            depth_crops: list[np.ndarray] | None = None) -> Batch:
+    """Stack per-sample numpy arrays into a float32 Batch (depth_crops: (S, S) metres each, or
+    None for an RGB-only model)."""
     image = torch.from_numpy(np.stack(crops)).permute(0, 3, 1, 2).float() / 255.0
     hand = HandCondition(torch.tensor(np.stack([p.articulation for p in poses]),
                                       dtype=torch.float32),
@@ -118,7 +153,19 @@ def collate(crops: list[np.ndarray], crop_Ks: list[np.ndarray], n_points: list[n
                          torch.tensor(np.stack([p.c_T_w for p in poses]), dtype=torch.float32))
     return Batch(image, torch.tensor(np.stack(crop_Ks), dtype=torch.float32),
                  torch.tensor(np.stack(n_points), dtype=torch.float32),
-                 torch.tensor(np.stack(sdf_n), dtype=torch.float32), hand)
+                 torch.tensor(np.stack(sdf_n), dtype=torch.float32), hand,
+                 None if depth_crops is None else torch.from_numpy(np.stack(depth_crops))[:, None])
+
+
+def sensed_depth(s: CompactSample, rng: np.random.Generator, augment: AugmentConfig | None,
+                 sensor: DepthSensorConfig) -> np.ndarray | None:
+    """The sensor's reading (H, W) metres of a sample's clean depth, or None: no stored depth,
+    or dropped (augment.depth_absent_probability; never for validation, augment None)."""
+    if s.depth_png is None:
+        return None
+    if augment is not None and rng.random() < augment.depth_absent_probability:
+        return None
+    return simulate_depth(decode_depth_png(s.depth_png), rng, sensor)
 
 
 def _color_jitter(crop: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
@@ -131,8 +178,11 @@ def _color_jitter(crop: np.ndarray, rng: np.random.Generator, amount: float) -> 
 
 def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random.Generator,
                crop_size: int, crop_scale: float, points_per_sample: int,
-               augment: AugmentConfig | None) -> Batch:
-    """A batch of the given samples; augment=None gives the true pose, no jitter (validation)."""
+               augment: AugmentConfig | None, depth_inputs: bool = False,
+               sensor: DepthSensorConfig = DepthSensorConfig()) -> Batch:
+    """A batch of the given samples; augment=None gives the true pose, no jitter (validation).
+    depth_inputs: the batch carries each sample's sensed depth crop (sensed_depth; zeros where
+    absent), for a depth model."""
     chosen = []
     for i in indices:
         s = samples[i]
@@ -147,7 +197,7 @@ def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random
                                 np.asarray(augment.translation_sigma_m), augment.scale_sigma)
         chosen.append((s, pose))
     all_uv = model_keypoints_uv([p for _, p in chosen], [s.K for s, _ in chosen])
-    crops, Ks, pts, sdfs = [], [], [], []
+    crops, Ks, pts, sdfs, depths = [], [], [], [], []
     for (s, pose), uv in zip(chosen, all_uv):
         scale_factor, shift = 1.0, (0.0, 0.0)
         if augment is not None:
@@ -165,4 +215,8 @@ def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random
         sdfs.append(s.sdf_m[pick].astype(np.float32) / NORM_HALF_SIZE_M)
         crops.append(crop)
         Ks.append(crop_K)
-    return collate(crops, Ks, pts, sdfs, [p for _, p in chosen])
+        if depth_inputs:
+            depth_m = sensed_depth(s, rng, augment, sensor)
+            depths.append(np.zeros((crop_size, crop_size), np.float32) if depth_m is None
+                          else crop_depth(depth_m, s.K, crop_K, crop_size))
+    return collate(crops, Ks, pts, sdfs, [p for _, p in chosen], depths if depth_inputs else None)

@@ -17,6 +17,9 @@ class Batch:
     n_points: torch.Tensor  # (B, P, 3) query points, normalized frame of the conditioning hand
     sdf: torch.Tensor  # (B, P) true signed distance, normalized units (metres / 0.12)
     hand: HandCondition  # the conditioning hand (true pose, jittered, or MediaPipe-fitted)
+    # (B, 1, S, S) the sensor's depth cropped like the image, metres, 0 = no reading (all 0
+    # for a sample trained without depth); None for an RGB-only model
+    depth: torch.Tensor | None = None
 
 
 def sdf_losses(model: HandObjectSDF, batch: Batch, clamp: float, eikonal_weight: float,
@@ -28,7 +31,7 @@ def sdf_losses(model: HandObjectSDF, batch: Batch, clamp: float, eikonal_weight:
     points are in random order, so that is a random subset; the double backward costs as much
     as the rest of the step, hence the option). Zero when eikonal_weight is 0.
     """
-    features = model.encode(batch.image, batch.crop_K)
+    features = model.encode(batch.image, batch.crop_K, batch.depth, batch.hand)
     count = batch.n_points.shape[1]
     n_eik = int(round(count * eikonal_fraction)) if eikonal_weight > 0 else 0
     preds = []

@@ -36,18 +36,19 @@ def learning_rate(step: int, cfg: TrainConfig) -> float:
     return cfg.learning_rate * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * t)))
 
 
-def _load_splits(data_dir: Path, cfg: TrainConfig,
-                 rng: np.random.Generator) -> tuple[list[CompactSample], list[CompactSample]]:
+def _load_splits(data_dir: Path, cfg: TrainConfig, rng: np.random.Generator,
+                 with_depth: bool = False) -> tuple[list[CompactSample], list[CompactSample]]:
     """Train and validation samples (manifest splits 'train' and 'val'); without a manifest every
     shard trains, and without validation samples the validation set is the first val_samples
     training samples (then it measures fit, not generalization)."""
     manifest = data_dir / 'manifest.json'
     splits = json.loads(manifest.read_text()).get('splits', {}) if manifest.exists() else {}
     train = load_compact(data_dir, 'train' if 'train' in splits else None,
-                         cfg.points_kept_per_sample, rng)
+                         cfg.points_kept_per_sample, rng, with_depth)
     if not train:
         raise ValueError(f'no training samples in {data_dir}')
-    val = load_compact(data_dir, 'val', cfg.points_kept_per_sample, rng) if 'val' in splits else []
+    val = (load_compact(data_dir, 'val', cfg.points_kept_per_sample, rng, with_depth)
+           if 'val' in splits else [])
     return train, (val or train)[:cfg.val_samples]
 
 
@@ -57,7 +58,7 @@ def _val_batches(val: list[CompactSample], model_cfg: ModelConfig,
     ids = np.arange(len(val))
     enc = model_cfg.encoder
     return [make_batch(val, ids[i:i + cfg.batch_size], rng, enc.crop_size, enc.crop_scale, 2048,
-                       None) for i in range(0, len(ids), cfg.batch_size)]
+                       None, model_cfg.depth_inputs) for i in range(0, len(ids), cfg.batch_size)]
 
 
 @torch.no_grad()
@@ -81,7 +82,8 @@ def train(data_dir: Path, out_dir: Path, model_cfg: ModelConfig = ModelConfig(),
     step, history = 0, {'train': [], 'val': []}
     if resume and latest.exists():
         state = read_checkpoint(latest)
-        if state['model_config'] != model_cfg.to_dict():
+        # Compared as configs: a file from before a field existed holds that field's default.
+        if ModelConfig.from_dict(state['model_config']) != model_cfg:
             raise WeightsError(f'{latest} was trained with another model config; use a new '
                                f'output folder or the same config')
         model.load_state_dict(state['state_dict'])
@@ -92,7 +94,7 @@ def train(data_dir: Path, out_dir: Path, model_cfg: ModelConfig = ModelConfig(),
         log(f'resumed from {latest} at step {step}')
     data_rng = np.random.default_rng(cfg.seed + 2)  # loading does not depend on the resume
     t_load = time.perf_counter()
-    train_set, val_set = _load_splits(data_dir, cfg, data_rng)
+    train_set, val_set = _load_splits(data_dir, cfg, data_rng, model_cfg.depth_inputs)
     val_batches = _val_batches(val_set, model_cfg, cfg)
     log(f'{len(train_set)} training and {len(val_set)} validation samples '
         f'({time.perf_counter() - t_load:.1f} s to load)')
@@ -119,7 +121,7 @@ def train(data_dir: Path, out_dir: Path, model_cfg: ModelConfig = ModelConfig(),
             group['lr'] = learning_rate(step, cfg)
         ids = rng.integers(len(train_set), size=cfg.batch_size)
         batch = make_batch(train_set, ids, rng, crop, crop_scale, cfg.points_per_sample,
-                           cfg.augment)
+                           cfg.augment, model_cfg.depth_inputs)
         losses = sdf_losses(model, batch, cfg.clamp, cfg.eikonal_weight, cfg.eikonal_fraction)
         optimizer.zero_grad(set_to_none=True)
         losses['total'].backward()
