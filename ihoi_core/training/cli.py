@@ -39,9 +39,8 @@ def register(subparsers) -> None:
     t.set_defaults(func=_train)
 
 
-def _train(args) -> int:
-    from ihoi_core.sdf.checkpoint import export_weights
-    from ihoi_core.training.train import train
+def configs_from_args(args) -> tuple[ModelConfig, TrainConfig]:
+    """The model and training configs of parsed `ihoi train` arguments."""
     cfg = replace_fields(TrainConfig(), iterations=args.iterations, minutes=args.minutes,
                          batch_size=args.batch_size, points_per_sample=args.points,
                          learning_rate=args.lr, seed=args.seed, threads=args.threads,
@@ -50,6 +49,13 @@ def _train(args) -> int:
                             'augment.depth_absent_probability': args.depth_absent_probability})
     model_cfg = replace(ModelConfig(), conditioning=args.conditioning,
                         depth_inputs=args.depth_inputs)
+    return model_cfg, cfg
+
+
+def _train(args) -> int:
+    from ihoi_core.sdf.checkpoint import export_weights
+    from ihoi_core.training.train import train
+    model_cfg, cfg = configs_from_args(args)
     latest = train(args.data, args.out, model_cfg, cfg, resume=not args.no_resume)
     export_weights(latest, args.out / 'weights.pt')
     print(f'weights: {args.out / "weights.pt"}; curves: {args.out / "loss_curves.png"}')

@@ -1,0 +1,83 @@
+"""Training the depth model (ModelConfig.depth_inputs) on the tiny fixture: the stored depth,
+the sensed and dropped depth in batches, a short run that learns, and the CLI flag."""
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ihoi_core.data.format import read_shard
+from ihoi_core.sdf.checkpoint import load_model, read_checkpoint
+from ihoi_core.sdf.config import (AugmentConfig, DecoderConfig, EncoderConfig, ModelConfig,
+                                  TrainConfig)
+from ihoi_core.sdf.depth_crop import crop_depth
+from ihoi_core.training.cli import configs_from_args, register
+from ihoi_core.training.dataset import decode_depth_png, load_compact, make_batch
+from ihoi_core.training.train import train
+
+TINY_DATA = Path(__file__).parents[1] / 'fixtures' / 'grasps_tiny'
+DEPTH_SMALL = ModelConfig(EncoderConfig(crop_size=64, stem_channels=8,
+                                        stage_channels=(8, 16, 16, 16), pixel_dim=4,
+                                        global_dim=8), DecoderConfig(hidden=32),
+                          depth_inputs=True)
+NO_JITTER = AugmentConfig(mp_pose_probability=0.0, articulation_sigma_rad=0.0,
+                          rotation_sigma_rad=0.0, translation_sigma_m=(0, 0, 0), scale_sigma=0.0,
+                          crop_scale_jitter=0.0, crop_shift_jitter=0.0, color_jitter=0.0)
+
+
+def test_the_clean_depth_is_kept_to_the_millimetre():
+    samples = load_compact(TINY_DATA, 'train', 256, np.random.default_rng(0), with_depth=True)
+    stored = read_shard(TINY_DATA / 'shard_00000.npz')[0].depth
+    kept = decode_depth_png(samples[0].depth_png)
+    assert kept.shape == stored.shape and (kept > 0).sum() == (stored > 0).sum()
+    assert np.abs(kept - stored).max() <= 0.0005 + 1e-6
+    rgb = load_compact(TINY_DATA, 'train', 256, np.random.default_rng(0))
+    assert rgb[0].depth_png is None
+
+
+def test_batches_carry_the_sensed_depth_or_none():
+    samples = load_compact(TINY_DATA, 'train', 256, np.random.default_rng(0), with_depth=True)
+    ids = np.arange(len(samples))
+    rng = np.random.default_rng(0)
+    val = make_batch(samples, ids, rng, 64, 2.0, 32, None, depth_inputs=True)
+    assert val.depth.shape == (len(ids), 1, 64, 64)
+    readings = val.depth[val.depth > 0]
+    assert len(readings) > 0 and 0.2 < float(readings.median()) < 0.6  # the hands' distance
+    assert all(val.depth[i].any() for i in ids)  # validation always has depth
+    dropped = make_batch(samples, ids, rng, 64, 2.0, 32,
+                         replace(NO_JITTER, depth_absent_probability=1.0), depth_inputs=True)
+    assert not dropped.depth.any()
+    assert make_batch(samples, ids, rng, 64, 2.0, 32, NO_JITTER).depth is None
+    # the sensor's reading, not the clean depth: fewer readings, and noise on them
+    clean = crop_depth(decode_depth_png(samples[0].depth_png), samples[0].K,
+                       val.crop_K[0].double().numpy(), 64)
+    sensed = val.depth[0, 0].numpy()
+    assert 0 < (sensed > 0).sum() < (clean > 0).sum()
+    both = (sensed > 0) & (clean > 0)
+    assert 0 < np.abs(sensed[both] - clean[both]).mean() < 0.005
+
+
+def test_a_short_depth_run_learns(tmp_path):
+    torch.manual_seed(0)
+    cfg = TrainConfig(iterations=60, batch_size=2, points_per_sample=256,
+                      points_kept_per_sample=1024, checkpoint_every=60, log_every=1,
+                      val_every=60, val_samples=2, threads=1, learning_rate=2e-3,
+                      augment=replace(NO_JITTER, depth_absent_probability=0.3))
+    latest = train(TINY_DATA, tmp_path, DEPTH_SMALL, cfg, log=lambda *a: None)
+    state = read_checkpoint(latest)
+    l1 = [r['l1'] for r in state['history']['train']]
+    assert len(l1) == 60 and np.mean(l1[-10:]) < 0.7 * np.mean(l1[:5])
+    model, _ = load_model(latest)
+    assert model.cfg.depth_inputs and model.encoder.stem[0].in_channels == 5
+
+
+def test_the_cli_flag_makes_a_depth_model():
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(['train', 'data', '-o', 'out', '--depth-inputs',
+                              '--depth-absent-probability', '0.4'])
+    model_cfg, cfg = configs_from_args(args)
+    assert model_cfg.depth_inputs and cfg.augment.depth_absent_probability == 0.4
+    model_cfg, cfg = configs_from_args(parser.parse_args(['train', 'data', '-o', 'out']))
+    assert model_cfg == ModelConfig() and cfg == TrainConfig()
