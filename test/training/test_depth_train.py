@@ -81,3 +81,18 @@ def test_the_cli_flag_makes_a_depth_model():
     assert model_cfg.depth_inputs and cfg.augment.depth_absent_probability == 0.4
     model_cfg, cfg = configs_from_args(parser.parse_args(['train', 'data', '-o', 'out']))
     assert model_cfg == ModelConfig() and cfg == TrainConfig()
+
+
+def test_a_checkpoint_from_before_the_depth_option_resumes(tmp_path):
+    cfg = TrainConfig(iterations=1, batch_size=1, points_per_sample=32,
+                      points_kept_per_sample=256, checkpoint_every=1, log_every=1, val_every=1,
+                      val_samples=1, threads=1)
+    rgb = replace(DEPTH_SMALL, depth_inputs=False)
+    latest = train(TINY_DATA, tmp_path, rgb, cfg, log=lambda *a: None)
+    state = read_checkpoint(latest)
+    del state['model_config']['depth_inputs'], state['model_config']['depth_clamp']
+    torch.save(state, latest)
+    messages = []
+    train(TINY_DATA, tmp_path, rgb, replace(cfg, iterations=2), log=messages.append)
+    assert any('resumed' in m and 'step 1' in m for m in messages)
+    assert read_checkpoint(latest)['step'] == 2
