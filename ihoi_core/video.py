@@ -100,7 +100,9 @@ class VideoPipeline:
         model = getattr(pipeline, 'object_model', None)
         if (self.can_smooth and config.tracks and config.fusion.enabled and model is not None
                 and hasattr(model, 'predict_grid')):
-            self.recorder = GridRecorder(model)
+            # A pipeline reused for another stream (ihoi batch's next bag) keeps its recorder.
+            self.recorder = model if isinstance(model, GridRecorder) else GridRecorder(model)
+            self.recorder.take()
             pipeline.object_model = self.recorder
 
     def __call__(self, image_rgb: np.ndarray, intrinsics: CameraIntrinsics | None = None,

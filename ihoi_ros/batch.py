@@ -94,9 +94,9 @@ class PipelineFactory:
 
     @property
     def reusable(self) -> bool:
-        """False with tracking (MediaPipe's video state must not carry from one task to the
-        next) and with object fusion (the video layer wraps the pipeline's object model)."""
-        return not (self.settings.tracking or self.settings.fuse_object)
+        """False with MediaPipe's video mode (`tracking`): its state must not carry from one
+        task to the next. The video layer's state (tracks, fusion) is per task already."""
+        return not self.settings.tracking
 
     def video_config(self):
         """Track ids, smoothing and fusion over a bag's frames, as `ihoi bag` has them."""

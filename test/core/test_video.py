@@ -193,3 +193,19 @@ def test_fusing_without_the_per_frame_meshing_gives_the_per_frame_mesh():
     assert max(d_ab.max(), d_ba.max()) < 1e-4  # metres: the same surface
     assert abs(len(fused.c_vertices) - len(per_frame.c_vertices)) < 0.02 * len(
         per_frame.c_vertices)
+
+
+def test_a_pipeline_reused_for_the_next_stream_keeps_one_recorder_and_fuses_afresh():
+    rng = np.random.default_rng(9)
+    detection = _detection('right', 0.0, rng)
+    model = _SphereField(model=HandObjectSDF(SMALL))
+    config = VideoConfig(smoothing=SmoothingConfig(enabled=False),
+                         fusion=FusionConfig(enabled=True))
+    first = _video([[detection]] * 4, config, model)
+    meshes = [first(IMAGE, None, t / 30).objects[0].mesh for t in range(2)]
+    second = VideoPipeline(first.pipeline, config)  # ihoi batch's next bag, same pipeline
+    assert second.pipeline.object_model is first.recorder  # not a recorder of a recorder
+    assert second.pipeline.object_model.model is model
+    again = [second(IMAGE, None, t / 30).objects[0].mesh for t in range(2)]
+    for mesh, repeat in zip(meshes, again):  # the new stream starts from its own first frame
+        np.testing.assert_allclose(repeat.c_vertices, mesh.c_vertices, atol=1e-6)

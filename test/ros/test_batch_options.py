@@ -212,3 +212,11 @@ def test_the_command_line_passes_the_bag_depth_chunk_and_video_options(tmp_path)
     settings = pipeline_settings(args)
     assert (settings.tracks, settings.smoothing_beta) == (False, 0.5)
     assert not settings.video_config().tracks
+
+
+def test_a_worker_keeps_its_pipeline_with_fusion_and_rebuilds_it_only_for_mediapipe_tracking():
+    from ihoi_core.settings import PipelineSettings
+    from ihoi_ros.batch import PipelineFactory
+    assert PipelineFactory(PipelineSettings(fuse_object=True)).reusable
+    assert PipelineFactory(PipelineSettings()).reusable
+    assert not PipelineFactory(PipelineSettings(tracking=True)).reusable
