@@ -29,6 +29,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from ihoi_core.geometry import kabsch
 from ihoi_core.hand_fit import HandFit, reprojection_error
 from ihoi_core.types import CameraIntrinsics
 
@@ -137,21 +138,6 @@ def _rasterize(zbuf: np.ndarray, t_uv: np.ndarray, t_inv_z: np.ndarray, lo: np.n
     np.minimum.at(zbuf, px[..., 1][inside] * w + px[..., 0][inside], 1.0 / inv_z[inside])
 
 
-def back_project(intrinsics: CameraIntrinsics, v: np.ndarray, u: np.ndarray,
-                 z: np.ndarray) -> np.ndarray:
-    """(N, 3) camera points of pixels (v, u) at depths z (N,) metres."""
-    return np.stack([(u - intrinsics.cx) * z / intrinsics.fx,
-                     (v - intrinsics.cy) * z / intrinsics.fy, z], 1)
-
-
-def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t) minimizing |R src + t - dst| over the points (N, 3)."""
-    src_c, dst_c = src.mean(0), dst.mean(0)
-    u, _, vt = np.linalg.svd((dst - dst_c).T @ (src - src_c))
-    R = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
-    return R, dst_c - R @ src_c
-
-
 def place_with_depth(fit: HandFit, depth_m: np.ndarray, keypoints_2d: np.ndarray,
                      intrinsics: CameraIntrinsics,
                      config: DepthFitConfig = DepthFitConfig()) -> DepthPlacement:
@@ -219,7 +205,7 @@ def _icp(c_vertices: np.ndarray, k: float, rendered: np.ndarray, silhouette: np.
     c_src = k * c_vertices[visible]
     region = ndimage.binary_dilation(silhouette, iterations=config.region_px) & (depth_m > 0)
     v, u = np.nonzero(region)
-    c_obs = back_project(intrinsics, v, u, depth_m[v, u].astype(np.float64))
+    c_obs = intrinsics.back_project(u, v, depth_m[v, u].astype(np.float64))
     R, t = np.eye(3), np.zeros(3)
     if len(c_src) < config.min_pairs:
         return R, t

@@ -82,6 +82,10 @@ class CameraIntrinsics:
         return np.stack([self.fx * c_points[:, 0] / z + self.cx,
                          self.fy * c_points[:, 1] / z + self.cy], 1)
 
+    def back_project(self, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Pixels (u, v) at depths z (N,) metres -> (N, 3) camera-frame points."""
+        return np.stack([(u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z], 1)
+
     def validate(self) -> None:
         values = (self.fx, self.fy, self.cx, self.cy)
         if not all(np.isfinite(v) for v in values):

@@ -93,8 +93,7 @@ def object_readings(depth_m: np.ndarray, intrinsics: CameraIntrinsics, c_T_w: np
     v, u = np.nonzero(depth_m[rows, cols] > 0)
     v, u = v + rows.start, u + cols.start
     z = depth_m[v, u].astype(np.float64)
-    c_points = np.stack([(u - intrinsics.cx) * z / intrinsics.fx,
-                         (v - intrinsics.cy) * z / intrinsics.fy, z], 1)
+    c_points = intrinsics.back_project(u, v, z)
     w_T_c = np.linalg.inv(c_T_w)
     w_points = c_points @ w_T_c[:3, :3].T + w_T_c[:3, 3]
     if mirrored:
