@@ -21,13 +21,17 @@ from __future__ import annotations
 import json
 import re
 import statistics
+import struct
 import time
+from collections import deque
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ihoi_core.progress import progress_bar
 from ihoi_core.types import CameraIntrinsics, InputError
 from ihoi_ros.bag_io import STORAGES, BagError, BagMessage, BagReader, BagWriter, storage_of
+from ihoi_ros.cdr import cdr_header_stamp
 from ihoi_ros.depth_pairing import DepthPairer, stamp_ns
 from ihoi_ros.interface import OUTPUT_TOPICS, camera_info_topic_for
 
@@ -38,6 +42,7 @@ MESH_FORMATS = ('ply', 'glb')
 RUN_MARKER = 'run.json'  # written first into an export folder: marks it as this tool's
 BAG_MARKER = ('ihoi.tool', 'ihoi bag')  # in an output bag's metadata.yaml custom_data
 _SQLITE_COMPANIONS = ('-journal', '-wal', '-shm')  # files SQLite may leave beside a .db3
+DEPTH_LOOKAHEAD_S = 0.5  # bag time an image waits for a depth image recorded after it
 _FRAME_FILE = r'(hand|object)(_\d+)?\.(ply|glb)|result\.json|overlay\.png'  # per frame folder
 
 
@@ -304,7 +309,7 @@ class _FrameProcessor:
         self.camera_info_problems: list[str] = []  # each kind of unusable CameraInfo, once
         self.max_pixels = getattr(getattr(pipeline, 'config', None), 'max_image_pixels',
                                   None)
-        # depth read so far (a depth image recorded after its frame is not waited for)
+        # depth read so far (depth_first_messages lets a depth recorded after its frame come first)
         self.depth = (DepthPairer(config.depth_tolerance_s, config.depth_scale)
                       if config.depth_topic else None)
         self.depth_fallbacks: dict[str, int] = {}  # frames run RGB-only, per cause
@@ -416,7 +421,10 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
     try:
         run.start(export_root)
         images = 0  # image messages read so far
-        for message in reader.messages():
+        messages = reader.messages()
+        if config.depth_topic:
+            messages = depth_first_messages(messages, image_topic, config.depth_topic)
+        for message in messages:
             if message.topic.name == image_topic:
                 if config.stop_frame is not None and images >= config.stop_frame:
                     break  # the rest of the bag is another part's
@@ -449,6 +457,43 @@ def _process(config: BagProcessConfig, pipeline, reader: BagReader,
                           in sorted(run.processor.depth_fallbacks.items())]
         run.finish()
     return summary
+
+
+def _header_stamp_ns(data: bytes) -> int | None:
+    try:
+        sec, nanosec = cdr_header_stamp(data)
+    except (IndexError, struct.error):
+        return None  # not ours to judge here: the frame's deserialization reports it
+    return sec * 1_000_000_000 + nanosec
+
+
+def depth_first_messages(messages: Iterator[BagMessage], image_topic: str, depth_topic: str,
+                         lookahead_s: float = DEPTH_LOOKAHEAD_S) -> Iterator[BagMessage]:
+    """The bag's messages, each image held back until a depth image stamped at or after it has
+    been read or `lookahead_s` of bag time has passed, so that an aligned depth recorded after
+    its frame (a RealSense's usually is) still pairs with it. Other messages keep their order."""
+    held: deque = deque()  # (stamp_ns or None, image message), in bag order
+    newest_depth_ns = None
+    try:
+        for message in messages:
+            if message.topic.name == image_topic:
+                held.append((_header_stamp_ns(message.data), message))
+            else:
+                if message.topic.name == depth_topic:
+                    stamp = _header_stamp_ns(message.data)
+                    if stamp is not None and (newest_depth_ns is None or stamp > newest_depth_ns):
+                        newest_depth_ns = stamp
+                yield message
+            while held:
+                stamp, image = held[0]
+                if not (stamp is None or (newest_depth_ns is not None and newest_depth_ns >= stamp)
+                        or message.timestamp_ns - image.timestamp_ns > lookahead_s * 1e9):
+                    break
+                yield held.popleft()[1]
+    except BagError:
+        yield from (image for _, image in held)  # the frames before the damage still run
+        raise
+    yield from (image for _, image in held)
 
 
 class _Run:

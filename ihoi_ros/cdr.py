@@ -9,6 +9,8 @@ message ("CDR message size mismatch"). Messages that went over the wire are exac
 """
 from __future__ import annotations
 
+import struct
+
 
 def msgtype_of(message) -> str:
     """The ROS type name of an rclpy message, e.g. 'sensor_msgs/msg/JointState'."""
@@ -40,3 +42,9 @@ def exact_cdr(data: bytes, msgtype: str) -> bytes:
     except Exception:  # noqa: BLE001 (not ours to judge here: the reader reports bad data)
         return data
     return data[:4 + end]
+
+
+def cdr_header_stamp(data: bytes) -> tuple[int, int]:
+    """(sec, nanosec) of a serialized message that starts with a std_msgs/Header."""
+    endian = '<' if data[1] == 1 else '>'  # encapsulation: CDR_LE = 00 01, CDR_BE = 00 00
+    return struct.unpack_from(f'{endian}iI', data, 4)

@@ -29,17 +29,12 @@ import numpy as np
 
 from ihoi_ros.bag_io import BagError, BagReader, BagWriter
 from ihoi_ros.bag_process import COMPRESSED_TYPE, choose_topics
+from ihoi_ros.cdr import cdr_header_stamp
 from ihoi_ros.interface import NODE_NAME, OUTPUT_TOPICS
 from ihoi_ros.make_demo_sequence import DEMO_SEQUENCE, DEPTH_TOPIC, SequenceConfig, camera_path
 
 OUTPUT_ENTRIES = ('bag', 'frames', 'summary.json', 'contact_sheet.png', 'input.mcap')
 _MARKER_DELETE = 2
-
-
-def cdr_header_stamp(data: bytes) -> tuple[int, int]:
-    """(sec, nanosec) of a serialized message that starts with a std_msgs/Header."""
-    endian = '<' if data[1] == 1 else '>'  # encapsulation: CDR_LE = 00 01, CDR_BE = 00 00
-    return struct.unpack_from(f'{endian}iI', data, 4)
 
 
 def cdr_marker_array_stamp(data: bytes) -> tuple[int, int] | None:

@@ -2,7 +2,9 @@
 
 ApproximateTime-style, for one colour and one depth stream: the depth messages wait in a
 short buffer; a colour frame takes the depth whose stamp is nearest its own, if within the
-tolerance. Each depth message pairs once. Also the conversion of a depth sensor_msgs/Image
+tolerance. Each depth message pairs once. A frame whose depth may still be on its way (none
+buffered at or after its stamp) waits for it up to `wait_s`; after a wait in vain, frames stop
+waiting until the next depth message arrives, so a dead depth stream costs one wait. Also the conversion of a depth sensor_msgs/Image
 (16UC1 millimetres, 32FC1 metres; `step` padding and byte order honoured) to a DepthImage.
 Every reason a frame gets no depth raises or returns an InputError whose kind names it
 ('depth missing', 'depth stale', 'depth encoding', ...), so the node can warn per cause, count
@@ -48,20 +50,31 @@ def depth_image_to_array(msg) -> np.ndarray:
 class DepthPairer:
     """The depth buffer; `add` from the depth callback, `take` from the worker (thread-safe)."""
 
-    def __init__(self, tolerance_s: float, depth_scale: float = 0.0, buffer_size: int = 8):
+    def __init__(self, tolerance_s: float, depth_scale: float = 0.0, buffer_size: int = 8,
+                 wait_s: float = 0.0):
         self.tolerance_ns = int(round(tolerance_s * 1e9))
         self.depth_scale = depth_scale
+        self.wait_s = wait_s
         self._buffer: deque = deque(maxlen=buffer_size)  # (stamp_ns, msg), arrival order
-        self._lock = threading.Lock()
+        self._arrived = threading.Condition()
+        self._waited_in_vain = False
 
     def add(self, msg) -> None:
-        with self._lock:
+        with self._arrived:
             self._buffer.append((stamp_ns(msg.header), msg))
+            self._waited_in_vain = False
+            self._arrived.notify_all()
+
+    def _has_depth_from(self, image_stamp_ns: int) -> bool:
+        return any(stamp >= image_stamp_ns for stamp, _ in self._buffer)
 
     def take(self, image_stamp_ns: int):
         """The depth message paired with a colour frame's stamp (removed from the buffer, with
         every older one); InputError 'depth missing' or 'depth stale' if there is none."""
-        with self._lock:
+        with self._arrived:
+            if self.wait_s > 0 and not self._waited_in_vain:
+                self._waited_in_vain = not self._arrived.wait_for(
+                    lambda: self._has_depth_from(image_stamp_ns), self.wait_s)
             if not self._buffer:
                 raise InputError('no depth image to pair (none received, or all paired)',
                                  'depth missing')

@@ -110,7 +110,8 @@ class IhoiNode(Node):
                                      camera_info_qos)
         self._depth = None  # RGB only
         if self.settings.depth_topic:  # depth_pairing.py: nearest stamp within the tolerance
-            self._depth = DepthPairer(self.settings.depth_tolerance_s, self.settings.depth_scale)
+            self._depth = DepthPairer(self.settings.depth_tolerance_s, self.settings.depth_scale,
+                                      wait_s=self.settings.depth_wait_s)
             self.create_subscription(Image, self.settings.depth_topic, self._depth.add,
                                      qos_profile_sensor_data)
         self.create_timer(self.settings.diagnostics_period_s, self._report)

@@ -30,7 +30,8 @@ from ihoi_ros.bag_io import BagError, BagReader, BagWriter, jazzy_typestore
 from ihoi_ros.bag_play import BagPlayer
 from ihoi_ros.bag_process import BagProcessConfig, process_bag
 from ihoi_ros.compressed_image import compressed_image_to_rgb, rgb_to_compressed_fields
-from ihoi_ros.demo import cdr_header_stamp, cdr_marker_array_stamp, marker_action, run_demo
+from ihoi_ros.cdr import cdr_header_stamp
+from ihoi_ros.demo import cdr_marker_array_stamp, marker_action, run_demo
 
 REPO = Path(__file__).resolve().parents[2]
 DEV_IMAGES = REPO.parent / 'shared' / 'dev_images'

@@ -1,5 +1,6 @@
 """`ihoi bag --depth-topic`: frames paired with depth get it, the others run RGB-only, noted."""
 import numpy as np
+import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Image
 
@@ -28,7 +29,10 @@ class _DepthRecorder:
         pass
 
 
-def test_bag_pairs_depth_by_stamp_and_notes_the_frames_without(tmp_path):
+@pytest.mark.parametrize('depth_after_ns', [-10, 30_000_000])
+def test_bag_pairs_depth_by_stamp_and_notes_the_frames_without(tmp_path, depth_after_ns):
+    """Depth recorded just before its frame, or 30 ms after it (as a RealSense's aligned depth
+    usually is): the same pairing. Frame 1 has none; the nearest, frame 2's, is 1 s off."""
     images = [np.full((SIZE[1], SIZE[0], 3), 50, np.uint8)] * 3
     frames = write_input_bag(tmp_path / 'rgb', 'sqlite3', 'raw', images)
     source = read_bag(tmp_path / 'rgb')
@@ -40,7 +44,7 @@ def test_bag_pairs_depth_by_stamp_and_notes_the_frames_without(tmp_path):
             depth = Image(height=SIZE[1], width=SIZE[0], encoding='16UC1', step=SIZE[0] * 2,
                           data=np.full((SIZE[1], SIZE[0]), 700, np.uint16).tobytes())
             depth.header.stamp.sec, depth.header.stamp.nanosec = frames[index]['stamp']
-            writer.write(DEPTH_TOPIC, bag_ns - 10, serialize_message(depth))
+            writer.write(DEPTH_TOPIC, bag_ns + depth_after_ns, serialize_message(depth))
         writer.write(IMAGE_TOPIC, bag_ns, data)
     writer.close()
     pipeline = _DepthRecorder()
@@ -49,5 +53,5 @@ def test_bag_pairs_depth_by_stamp_and_notes_the_frames_without(tmp_path):
     assert summary.status == 'complete' and summary.frames == 3
     assert [d is not None for d in pipeline.depths] == [True, False, True]
     np.testing.assert_allclose(pipeline.depths[0].depth_m, 0.7, rtol=1e-6)
-    assert '1 frames ran RGB-only: depth missing' in summary.notes
+    assert '1 frames ran RGB-only: depth stale' in summary.notes
     assert len(read_bag(tmp_path / 'out')[DEPTH_TOPIC]) == 2  # the depth is copied through

@@ -185,7 +185,7 @@ def test_depth_and_track_options_reach_the_workers(tmp_path, ray_env):
                                    depth_tolerance_s=0.05),
                        LoggedHandsFactory(str(calls), tracks=True), stream=io.StringIO())
     assert [record['status'] for record in result.records] == ['complete']
-    assert '1 frames ran RGB-only: depth missing' in result.records[0]['notes']
+    assert '1 frames ran RGB-only: depth stale' in result.records[0]['notes']
     rows = read_rows(output / 'frames.parquet')
     assert [(row['frame'], row['hand_index'], row['depth_status'], row['depth_used'])
             for row in rows] == [

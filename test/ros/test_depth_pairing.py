@@ -67,3 +67,25 @@ def test_all_invalid_and_millimetre_floats_are_refused():
     with pytest.raises(InputError) as error:
         pairer.depth_for(_header(0))
     assert error.value.kind == 'depth units'
+
+
+def test_a_frame_waits_for_its_depth_and_a_dead_stream_costs_one_wait():
+    import threading
+    import time
+    pairer = DepthPairer(0.02, wait_s=30.0)
+    late = threading.Timer(0.05, pairer.add, [_depth_msg(40 * MS, np.ones((2, 2), np.uint16))])
+    late.start()  # the aligned depth arrives after its colour frame
+    assert pairer.take(40 * MS).header.stamp.nanosec == 40 * MS
+    pairer.wait_s = 0.05
+    with pytest.raises(InputError) as error:  # the depth stream died: one wait in vain
+        pairer.take(80 * MS)
+    assert error.value.kind == 'depth missing'
+    pairer.wait_s = 30.0
+    start = time.monotonic()
+    with pytest.raises(InputError):  # the next frames do not wait
+        pairer.take(120 * MS)
+    assert time.monotonic() - start < 10.0
+    pairer.add(_depth_msg(160 * MS, np.ones((2, 2), np.uint16)))  # back: waiting resumes
+    late = threading.Timer(0.05, pairer.add, [_depth_msg(200 * MS, np.ones((2, 2), np.uint16))])
+    late.start()
+    assert pairer.take(200 * MS).header.stamp.nanosec == 200 * MS
