@@ -102,6 +102,7 @@ class TrainConfig:
     val_samples: int = 32  # validation samples (fixed) for the validation loss
     seed: int = 0  # seeds torch and the numpy generator of the data sampling
     threads: int = 2  # torch intra-op threads
+    init_weights: str = ''  # a new run starts from these weights ('' = from scratch)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 

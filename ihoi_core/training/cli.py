@@ -34,6 +34,9 @@ def register(subparsers) -> None:
     t.add_argument('--depth-absent-probability', type=float,
                    help='share of samples trained without depth, with --depth-inputs '
                    '(default AugmentConfig.depth_absent_probability)')
+    t.add_argument('--init-weights', type=Path,
+                   help='a new run starts from these weights (e.g. the shipped ones); with '
+                   '--depth-inputs the depth inputs start at zero, so it starts as that model')
     t.add_argument('--no-resume', action='store_true', help='start over even if a checkpoint '
                    'exists (it is overwritten)')
     t.set_defaults(func=_train)
@@ -45,6 +48,7 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig]:
                          batch_size=args.batch_size, points_per_sample=args.points,
                          learning_rate=args.lr, seed=args.seed, threads=args.threads,
                          checkpoint_every=args.checkpoint_every,
+                         init_weights=str(args.init_weights or ''),
                          **{'augment.articulation_sigma_rad': args.articulation_jitter,
                             'augment.depth_absent_probability': args.depth_absent_probability})
     model_cfg = replace(ModelConfig(), conditioning=args.conditioning,

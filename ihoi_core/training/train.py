@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,32 @@ def learning_rate(step: int, cfg: TrainConfig) -> float:
         return cfg.learning_rate * (step + 1) / WARMUP
     t = min(1.0, (step - WARMUP) / max(cfg.iterations - WARMUP, 1))
     return cfg.learning_rate * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * t)))
+
+
+def start_from(model: HandObjectSDF, weights: Path) -> None:
+    """Copy a weights file into a new run's model. Inputs that the model has and the file's
+    lacks (the depth inputs, which come last) start at zero, so the run starts as that model."""
+    state = read_checkpoint(weights)
+    source_cfg = ModelConfig.from_dict(state['model_config'])
+    if replace(source_cfg, depth_inputs=model.cfg.depth_inputs,
+               depth_clamp=model.cfg.depth_clamp) != model.cfg:
+        raise WeightsError(f'{weights} has another architecture than this run '
+                           f'({source_cfg} against {model.cfg})')
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state['state_dict']))
+    if missing:
+        raise WeightsError(f'{weights} lacks {", ".join(missing[:4])}')
+    with torch.no_grad():
+        for name, value in state['state_dict'].items():
+            target = own[name]
+            if value.shape != target.shape:
+                if value.shape[:1] + value.shape[2:] != target.shape[:1] + target.shape[2:] or \
+                        value.shape[1] > target.shape[1]:
+                    raise WeightsError(f'{weights}: {name} is {tuple(value.shape)}, the run '
+                                       f'needs {tuple(target.shape)}')
+                target.zero_()
+                target = target[:, :value.shape[1]]
+            target.copy_(value)
 
 
 def _load_splits(data_dir: Path, cfg: TrainConfig, rng: np.random.Generator,
@@ -92,6 +118,9 @@ def train(data_dir: Path, out_dir: Path, model_cfg: ModelConfig = ModelConfig(),
         rng.bit_generator.state = state['numpy_rng']
         torch.set_rng_state(state['torch_rng'])
         log(f'resumed from {latest} at step {step}')
+    elif cfg.init_weights:
+        start_from(model, Path(cfg.init_weights))
+        log(f'starting from {cfg.init_weights}')
     data_rng = np.random.default_rng(cfg.seed + 2)  # loading does not depend on the resume
     t_load = time.perf_counter()
     train_set, val_set = _load_splits(data_dir, cfg, data_rng, model_cfg.depth_inputs)

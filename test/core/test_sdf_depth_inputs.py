@@ -156,3 +156,24 @@ def test_object_model_gives_a_depth_model_the_frames_depth(tmp_path):
     rgb = SDFObjectModel(model=HandObjectSDF(SMALL))
     assert rgb.encode(IMAGE, INTR, _hand(), depth_m).features.depth_crop is None
 
+
+
+def test_a_depth_run_started_from_rgb_weights_computes_the_rgb_model(tmp_path):
+    from ihoi_core.sdf.checkpoint import WeightsError
+    from ihoi_core.training.train import start_from
+    rgb = _away_from_init(HandObjectSDF(SMALL))
+    for p in rgb.encoder.parameters():  # the stem's RGB weights matter too
+        p.data.add_(0.05 * torch.randn_like(p))
+    save_atomic({'format': FORMAT, 'model_config': SMALL.to_dict(),
+                 'state_dict': rgb.state_dict()}, tmp_path / 'rgb.pt')
+    depth_model = HandObjectSDF(DEPTH)
+    start_from(depth_model, tmp_path / 'rgb.pt')
+    depth_model.eval()
+    image, K, hand, points, depth = _inputs(batch=2)
+    with torch.no_grad():
+        expected = rgb(image, K, points, hand)
+        for observed in (None, depth):  # the depth inputs start at zero: read, not used
+            torch.testing.assert_close(depth_model(image, K, points, hand, observed), expected)
+    other = ModelConfig(SMALL.encoder, DecoderConfig(hidden=16), depth_inputs=True)
+    with pytest.raises(WeightsError, match='another architecture'):
+        start_from(HandObjectSDF(other), tmp_path / 'rgb.pt')

@@ -76,9 +76,10 @@ def test_the_cli_flag_makes_a_depth_model():
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
     args = parser.parse_args(['train', 'data', '-o', 'out', '--depth-inputs',
-                              '--depth-absent-probability', '0.4'])
+                              '--depth-absent-probability', '0.4', '--init-weights', 'v1.pt'])
     model_cfg, cfg = configs_from_args(args)
     assert model_cfg.depth_inputs and cfg.augment.depth_absent_probability == 0.4
+    assert cfg.init_weights == 'v1.pt'
     model_cfg, cfg = configs_from_args(parser.parse_args(['train', 'data', '-o', 'out']))
     assert model_cfg == ModelConfig() and cfg == TrainConfig()
 
