@@ -18,6 +18,9 @@ def register(subparsers) -> None:
     e.add_argument('--weights', type=Path, help='ours (default: the shipped weights)')
     e.add_argument('--ablation-none', type=Path, help="weights of the 'none' ablation")
     e.add_argument('--ablation-raw-pose', type=Path, help="weights of the 'raw_pose' ablation")
+    e.add_argument('--compare', action='append', default=[], metavar='NAME=WEIGHTS',
+                   help="also score another weights file, e.g. 'v1=ihoi_core/weights/ihoi_sdf.pt' "
+                        '(method NAME; paired ratios of ours to it)')
     e.add_argument('--max-samples', type=int, default=500, help='per split')
     e.add_argument('--conditions', nargs='*', help='subset of true noise0.5 noise1 noise1.5 '
                    'mediapipe mediapipe_known_size (default: all)')
@@ -169,6 +172,11 @@ def _eval(args) -> int:
         models['none'] = SDFObjectModel(args.ablation_none, inference)
     if args.ablation_raw_pose:
         models['raw_pose'] = SDFObjectModel(args.ablation_raw_pose, inference)
+    for text in args.compare:
+        name, sep, path = text.partition('=')
+        if not sep or not name or not path or name in models:
+            raise SystemExit(f'--compare takes NAME=WEIGHTS with a new NAME, got {text!r}')
+        models[name] = SDFObjectModel(Path(path), inference)
     for text in args.inference_variant:
         name, changes = _inference_variant(text)
         models[name] = SDFObjectModel(args.weights or SHIPPED_WEIGHTS,

@@ -150,3 +150,22 @@ def test_refinement_evaluation_writes_the_table_and_the_picture(fake_data, tmp_p
     text = (tmp_path / 'refine_report.md').read_text()
     assert 'sim. displacement' in text and 'after - before (paired)' in text
     assert (tmp_path / 'refine_before_after.png').stat().st_size > 0
+
+
+def test_eval_compares_ours_with_another_weights_file(fake_data, tmp_path):
+    import argparse
+
+    from ihoi_core.evaluation.cli import register
+    latest = train(fake_data, tmp_path / 'run', SMALL, TINY, log=lambda *a: None)
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(['eval', str(fake_data), '-o', str(tmp_path / 'report'),
+                              '--weights', str(latest), '--compare', f'before={latest}',
+                              '--max-samples', '2', '--conditions', 'true', '--threads', '1'])
+    assert args.func(args) == 0
+    results = json.loads((tmp_path / 'report' / 'report.json').read_text())
+    true = results['splits']['test']['results']['true']
+    assert {'ours', 'before'} <= set(true) and 'before' in true['f5_ratio_ours_to']
+    with pytest.raises(SystemExit, match='NAME=WEIGHTS'):
+        args.func(parser.parse_args(['eval', str(fake_data), '-o', str(tmp_path / 'r2'),
+                                     '--compare', str(latest)]))
