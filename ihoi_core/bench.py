@@ -11,6 +11,8 @@ import numpy as np
 from ihoi_core.image_io import read_image_rgb
 
 SAMPLE_IMAGE = Path(__file__).parent / 'assets' / 'sample_hand.png'
+DEPTH_IMAGE = Path(__file__).parent / 'assets' / 'demo_hand.png'  # a render with its depth:
+DEPTH_SAMPLE = DEPTH_IMAGE.with_name('demo_hand_depth.png')  # 16-bit mm, intrinsics in .json
 
 
 @dataclass
@@ -20,6 +22,7 @@ class BenchReport:
     hand_found: int  # runs in which a hand was fitted
     object_found: int  # runs that produced an object mesh
     stages_ms: dict[str, list[float]]
+    depth_used: int = 0  # runs in which the depth placed a hand (ihoi bench --depth)
 
     def summary(self) -> dict[str, dict[str, float]]:
         return {stage: {'median': float(np.median(v)), 'p90': float(np.percentile(v, 90)),
@@ -35,7 +38,8 @@ class BenchReport:
 
     def to_dict(self) -> dict:
         return {'image': self.image, 'repeats': self.repeats, 'hand_found': self.hand_found,
-                'object_found': self.object_found, 'cpu_count': os.cpu_count(),
+                'object_found': self.object_found, 'depth_used': self.depth_used,
+                'cpu_count': os.cpu_count(),
                 'machine': platform.machine(), 'stages_ms': self.summary()}
 
 
@@ -54,6 +58,54 @@ def run_bench(pipeline, image_path: str = '', repeats: int = 30, warmup: int = 3
         for stage, ms in result.timings_ms.items():
             stages.setdefault(stage, []).append(ms)
     return BenchReport(str(path), repeats, hands, objects, stages)
+
+
+def depth_sample_intrinsics():
+    """The CameraIntrinsics that rendered DEPTH_IMAGE and DEPTH_SAMPLE."""
+    import json
+
+    from ihoi_core.types import CameraIntrinsics
+    values = json.loads(DEPTH_IMAGE.with_suffix('.json').read_text())['intrinsics']
+    return CameraIntrinsics(**values)
+
+
+def run_depth_bench(pipeline, image_path: str, depth, intrinsics, repeats: int = 30,
+                    warmup: int = 3) -> dict[str, BenchReport]:
+    """Time the pipeline on one image without and with its aligned depth (a DepthImage),
+    alternating which goes first in each repeat; {'rgb': report, 'rgbd': report}."""
+    image = read_image_rgb(image_path)
+    modes = {'rgb': {}, 'rgbd': {'depth': depth}}
+    reports = {mode: BenchReport(image_path, 0, 0, 0, {}) for mode in modes}
+    for repeat in range(warmup + repeats):
+        order = list(modes) if repeat % 2 == 0 else list(modes)[::-1]
+        for mode in order:
+            result = pipeline(image, intrinsics, **modes[mode])
+            if repeat < warmup:
+                continue
+            report = reports[mode]
+            report.repeats += 1
+            report.hand_found += result.hand is not None
+            report.object_found += result.object_mesh is not None
+            report.depth_used += any(hand.depth_used for hand in result.hands)
+            for stage, ms in result.timings_ms.items():
+                report.stages_ms.setdefault(stage, []).append(ms)
+    return reports
+
+
+def depth_bench_table(reports: dict[str, BenchReport]) -> str:
+    """Both modes' medians per stage and the median of the per-repeat differences."""
+    rgb, rgbd = reports['rgb'], reports['rgbd']
+    lines = [f'image: {rgb.image}  runs: {rgb.repeats} pairs, alternating  hand found: '
+             f'{rgb.hand_found} / {rgbd.hand_found}  placed by depth: '
+             f'{rgbd.depth_used}  cpus: {os.cpu_count()}',
+             f'{"stage":<10}{"RGB ms":>10}{"RGB-D ms":>10}{"RGB-D - RGB (median of pairs)":>32}']
+    for stage in rgb.stages_ms:
+        a, b = rgb.stages_ms[stage], rgbd.stages_ms.get(stage, [])
+        if len(a) != len(b):
+            continue
+        diff = float(np.median(np.subtract(b, a)))
+        lines.append(f'{stage:<10}{np.median(a):>10.1f}{np.median(b):>10.1f}{diff:>+32.1f}')
+    return '\n'.join(lines)
 
 
 # Interleaved A/B runs: on a shared machine the load drifts, so each repeat runs every variant

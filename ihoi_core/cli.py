@@ -166,10 +166,38 @@ def cmd_bench(args) -> int:
             print(f"{mode:<12} {f['hz']:.1f} frames/s, end to end median {f['median_ms']:.0f} "
                   f"ms, p90 {f['p90_ms']:.0f} ms ({f['frames']} frames)")
         return 0
+    if args.depth is not None:
+        return _bench_depth(args)
     report = run_bench(build_pipeline(args), args.image, args.repeats)
     print(report.table())
     if args.json:
         Path(args.json).write_text(json.dumps(report.to_dict(), indent=1))
+        print(f'wrote {args.json}')
+    return 0
+
+
+def _bench_depth(args) -> int:
+    from ihoi_core.bench import (DEPTH_IMAGE, DEPTH_SAMPLE, depth_bench_table,
+                                 depth_sample_intrinsics, run_depth_bench)
+    from ihoi_core.depth import load_depth_file
+    from ihoi_core.image_io import read_image_rgb
+    if args.depth:
+        if not args.image:
+            raise SystemExit('ihoi bench: --depth DEPTH needs the --image it is aligned to')
+        image_path, depth_path = args.image, args.depth
+        height, width = read_image_rgb(image_path).shape[:2]
+        intrinsics = intrinsics_for(args, width, height)
+    else:  # the bundled render and its depth, with the intrinsics that rendered them
+        image_path, depth_path = str(DEPTH_IMAGE), str(DEPTH_SAMPLE)
+        intrinsics = depth_sample_intrinsics()
+    depth = load_depth_file(depth_path, args.depth_scale)
+    reports = run_depth_bench(build_pipeline(args), image_path, depth, intrinsics,
+                              args.repeats)
+    print(depth_bench_table(reports))
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            {'depth': depth_path, **{mode: r.to_dict() for mode, r in reports.items()}},
+            indent=1))
         print(f'wrote {args.json}')
     return 0
 
@@ -199,6 +227,11 @@ def _bench_interleaved(args) -> int:
     return 0
 
 
+def add_depth_scale_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--depth-scale', type=float, default=0.0,
+                        help='metres per depth unit (0: 0.001 for 16-bit, 1 for float)')
+
+
 def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
     """The `ihoi` parser; each of `extra` is called with the subcommands to add its own."""
     parser = argparse.ArgumentParser(prog='ihoi', description=__doc__)
@@ -208,8 +241,7 @@ def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
     p.add_argument('-o', '--output', required=True, help='output folder (one subfolder per image)')
     p.add_argument('--depth', nargs='+', default=[], metavar='DEPTH',
                    help='aligned depth per image, in order: 16-bit PNG (mm), .npy or .exr (m)')
-    p.add_argument('--depth-scale', type=float, default=0.0,
-                   help='metres per depth unit (0: 0.001 for 16-bit, 1 for float)')
+    add_depth_scale_arg(p)
     add_pipeline_args(p)
     p.set_defaults(func=cmd_reconstruct)
     p = sub.add_parser('bench', help='per-stage latency on the embedded sample image')
@@ -224,6 +256,11 @@ def make_parser(extra: tuple = ()) -> argparse.ArgumentParser:
     p.add_argument('--stream-hz', type=float, default=0.0,
                    help='a camera at this rate instead: sequential against overlapped stages '
                         '(hands of the next frame beside the object of this one), 4 x 5 s each')
+    p.add_argument('--depth', nargs='?', const='', default=None, metavar='DEPTH',
+                   help='time RGB-only against RGB-D, alternating: with DEPTH, the aligned depth '
+                        'of --image (16-bit PNG mm, .npy or .exr m; the camera flags give the '
+                        'intrinsics); alone, the bundled render demo_hand.png and its depth')
+    add_depth_scale_arg(p)
     p.add_argument('--busy', type=int, default=0,
                    help='with --compare: busy-loop processes beside the variants that do not '
                         'say busy=N (contention)')

@@ -50,7 +50,9 @@ class DepthFitConfig:
     inlier_m: float = 0.025  # readings farther than this from the scaled render are outliers
     iterations: int = 4  # trimmed least-squares rounds of the scale
     min_pixels: int = 20  # fewer rendered pixels with a reading: keep the RGB fit
-    max_change: float = 0.5  # keep the RGB fit if depth changes the hand's size by more
+    # keep the RGB fit if the depth scales it by more than this or less than its inverse: the
+    # RGB fit trades size against distance, and MediaPipe's is off by up to ~2x
+    max_factor: float = 2.5
     region_px: int = 5  # observed points this far (at the stride) around the silhouette: ICP
     trim_m: float = 0.01  # ICP pairs farther apart than this are not the hand's
     icp_iterations: int = 6
@@ -166,9 +168,10 @@ def place_with_depth(fit: HandFit, depth_m: np.ndarray, keypoints_2d: np.ndarray
                                   f'{int(agree.sum())} hand pixels agree with the hand')
         o, p = observed[agree], predicted[agree]
         k = float(o @ p / (p @ p))
-    if not abs(k - 1.0) <= config.max_change:
+    if not 1.0 / config.max_factor <= k <= config.max_factor:
         return DepthPlacement(fit, False, 1.0, int(agree.sum()),
-                              f'depth would scale the hand by {k:.2f}')
+                              f'depth would scale the hand by {k:.2f} (bound '
+                              f'{config.max_factor:g}x)')
     c_R, c_t = _icp(c_vertices, k, rendered, silhouette, depth_m, small, config)
     c_keypoints = k * fit.c_keypoints @ c_R.T + c_t
     moved_px = float(np.linalg.norm(intrinsics.project(c_keypoints)

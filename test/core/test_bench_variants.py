@@ -79,3 +79,24 @@ def test_object_stage_parts_times_every_part_of_the_real_stage():
     np.testing.assert_allclose(np.array(parts['object']),
                                sum(np.array(parts[p]) for p in ('encode', 'queries', 'grid',
                                                                 'mesh')), rtol=0.05)
+
+
+def test_the_depth_bench_alternates_the_modes_and_pairs_their_stages():
+    from ihoi_core.bench import (DEPTH_IMAGE, DEPTH_SAMPLE, depth_bench_table,
+                                 depth_sample_intrinsics, run_depth_bench)
+    from ihoi_core.depth import load_depth_file
+    calls = []
+
+    def pipeline(image, intrinsics, depth=None):
+        calls.append(depth is not None)
+        hand = SimpleNamespace(depth_used=depth is not None)
+        return SimpleNamespace(hand=hand, hands=[hand], object_mesh=None,
+                               timings_ms={'fit': 10.0 + 5.0 * (depth is not None)})
+    intrinsics = depth_sample_intrinsics()
+    depth = load_depth_file(DEPTH_SAMPLE)
+    assert (intrinsics.width, intrinsics.height) == depth.depth_m.shape[::-1]
+    reports = run_depth_bench(pipeline, str(DEPTH_IMAGE), depth, intrinsics, repeats=3, warmup=1)
+    assert calls == [False, True, True, False, False, True, True, False]
+    assert reports['rgbd'].depth_used == 3 and reports['rgb'].depth_used == 0
+    assert 'placed by depth: 3' in depth_bench_table(reports)
+    assert '+5.0' in depth_bench_table(reports).splitlines()[2]

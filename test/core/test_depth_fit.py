@@ -65,6 +65,17 @@ def test_depth_recovers_a_known_placement(seed):
     np.testing.assert_allclose(placed.fit.articulation, wrong.articulation)
 
 
+def test_a_fit_far_too_small_is_placed_and_a_far_larger_change_is_refused():
+    """The RGB fit trades size against distance: the bundled demo's is 0.58x the true size."""
+    _, uv, truth = _hand(0)
+    depth = _rendered_depth(truth)
+    placed = place_with_depth(_wrong_size(truth, 0.58), depth, uv, INTR, CONFIG)
+    assert placed.used and placed.factor == pytest.approx(1 / 0.58, rel=1e-3)
+    assert _wrist_mm(placed, truth) < 1.0
+    too_far = place_with_depth(_wrong_size(truth, 0.58), 1.6 * depth, uv, INTR, CONFIG)
+    assert not too_far.used and 'bound 2.5x' in too_far.note  # 2.76x
+
+
 @pytest.mark.parametrize('seed', range(5))
 def test_occluder_holes_and_flying_pixels_do_not_pull_it(seed):
     rng, uv, truth = _hand(seed)
