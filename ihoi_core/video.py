@@ -163,7 +163,8 @@ class VideoPipeline:
         c_keypoints = posed_keypoints(articulation, scale, c_T_w, left)
         fit = HandFit(articulation, scale, c_T_w, c_keypoints,
                       reprojection_error(intrinsics, c_keypoints, hand.keypoints_2d))
-        smoothed = self.pipeline.hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit)
+        smoothed = self.pipeline.hand_result(hand.handedness, hand.score, hand.keypoints_2d, fit,
+                                             hand.depth_used)
         return replace(smoothed, track_id=track_id)
 
     def _object(self, item: HandObject, hand: HandResult,

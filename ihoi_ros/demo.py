@@ -170,6 +170,11 @@ def contact_sheet(records: list[dict], path: Path, columns: int = 4,
     return sheet
 
 
+def _steps(totals: list[int]) -> list[int]:
+    """Per-frame increments of a running count read after each frame."""
+    return [int(step) for step in np.diff([0, *totals])]
+
+
 def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: str = '',
              timeout_s: float = 60.0, domain_id: int | None = None) -> dict:
     """Play `bag_path` to a live IhoiNode in this process; write the outputs under `output`."""
@@ -192,7 +197,8 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
     init_args = {} if domain_id is None else {'domain_id': domain_id}
     rclpy.init(context=context, **init_args)
     writer = BagWriter(output / 'bag', 'mcap')
-    nodes, records, depth_fallbacks = [], [], []  # the node's RGB-only count after each
+    # the node's counts of frames run RGB-only and of hands placed by depth, after each frame
+    nodes, records, depth_fallbacks, depth_placed = [], [], [], []
     executor = MultiThreadedExecutor(context=context)
     try:
         node = IhoiNode(context=context, parameter_overrides=[
@@ -224,8 +230,9 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
             writer.write(topic.name, message.timestamp_ns, message.data)
             if topic.name != image_topic:
                 return
-            depth_fallbacks.append(node.stats.totals['depth_fallback'])
             answer = recorder.wait_answer(cdr_header_stamp(message.data), timeout_s)
+            depth_fallbacks.append(node.stats.totals['depth_fallback'])  # counted before the
+            depth_placed.append(node.stats.totals['depth_placed'])  # node published the answer
             for out_topic, messages in sorted(answer.items()):
                 writer.add_topic(out_topic, recorder.topics[out_topic])
                 for data in messages:
@@ -244,11 +251,14 @@ def run_demo(bag_path: Path, output: Path, image_topic: str = '', checkpoint: st
             topic_node.destroy_node()
         rclpy.try_shutdown(context=context)
         writer.close({'ihoi.tool': 'ihoi_ros.demo', 'ihoi.input': str(bag_path)})
-    if depth_topic:  # frames that the depth placed (the count rises when one falls back)
-        for record, before, after in zip(records, [0] + depth_fallbacks, depth_fallbacks):
-            record['depth'] = after == before
+    if depth_topic:  # per frame: paired with a depth (no fallback), hands it placed
+        for record, fallbacks, placed in zip(records, _steps(depth_fallbacks),
+                                             _steps(depth_placed)):
+            record['depth'], record['depth_placed'] = fallbacks == 0, placed
     summary = {'input': str(bag_path), 'image_topic': image_topic, 'depth_topic': depth_topic,
-               'with_depth': sum(r.get('depth', False) for r in records), 'frames': records,
+               'with_depth': sum(r.get('depth', False) for r in records),
+               'depth_placed': sum(r.get('depth_placed', 0) > 0 for r in records),
+               'frames': records,
                'with_hand': sum(r['hand'] for r in records),
                'with_object': sum(r['object'] for r in records),
                'track_ids': sorted({t[0] for r in records for t in r['tracks']})}
@@ -284,8 +294,9 @@ def report(summary: dict, bundled: bool, output: Path) -> str:
         rest = len(records) - summary['with_depth']
         lines.append(f'RGB-D: {summary["with_depth"]} of {len(records)} frames were paired '
                      f'with their aligned depth on {summary["depth_topic"]}'
-                     + (f' ({rest} ran RGB-only)' if rest else '') + '; the depth places the '
-                     'hand in metres and its seen surface goes into the object (docs/rgbd.md)')
+                     + (f' ({rest} ran RGB-only)' if rest else '') + '; the depth placed the '
+                     f'hand in metres in {summary.get("depth_placed", 0)} of them and its seen '
+                     'surface goes into the object (docs/rgbd.md)')
     else:
         lines.append('RGB only: the bag has no aligned depth topic')
     if summary.get('track_ids'):

@@ -202,6 +202,8 @@ class IhoiNode(Node):
             return
         if getattr(result, 'depth_status', 'none') not in ('none', 'ok'):
             self.stats.count('depth_fallback')  # refused by the pipeline (e.g. its size)
+        # counted before publishing: whoever waits for the answer reads it settled
+        self.stats.count('depth_placed', sum(hand.depth_used for hand in result.hands))
         publish_start_s = time.perf_counter()
         overlay = None
         debug_image_pub = self._publishers_by_topic['debug_image']

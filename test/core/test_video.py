@@ -209,3 +209,14 @@ def test_a_pipeline_reused_for_the_next_stream_keeps_one_recorder_and_fuses_afre
     again = [second(IMAGE, None, t / 30).objects[0].mesh for t in range(2)]
     for mesh, repeat in zip(meshes, again):  # the new stream starts from its own first frame
         np.testing.assert_allclose(repeat.c_vertices, mesh.c_vertices, atol=1e-6)
+
+
+def test_the_smoothed_hand_still_says_that_the_depth_placed_it():
+    from ihoi_core.depth import DepthImage
+    rng = np.random.default_rng(5)
+    frames = [[_detection('right', 0.0, rng, 1.0)] for _ in range(3)]
+    depth = DepthImage(np.full((480, 640), 0.5, np.float32))  # a wall at the hand's distance
+    plain, smooth = _video(frames), _video(frames)
+    for k in range(3):
+        assert [h.depth_used for h in plain.pipeline(IMAGE, None, depth=depth).hands] == [True]
+        assert [h.depth_used for h in smooth(IMAGE, None, k / 30.0, depth=depth).hands] == [True]

@@ -47,7 +47,10 @@ def test_the_demo_feeds_the_depth_to_the_node(tmp_path):
     with_depth = write_sequence(tmp_path / 'rgbd.mcap', frames, config, depths=depths)
     summary = run_demo(with_depth, tmp_path / 'demo', checkpoint='none', domain_id=DOMAIN_ID)
     assert summary['depth_topic'] == DEPTH_TOPIC and summary['with_depth'] == 2
+    assert summary['depth_placed'] == 2  # MediaPipe's fit is 0.58x the true size: placed
+    assert [frame['depth_placed'] for frame in summary['frames']] == [1, 1]
     assert 'RGB-D: 2 of 2 frames' in report(summary, False, tmp_path / 'demo')
+    assert 'in metres in 2 of them' in report(summary, False, tmp_path / 'demo')
     rgb_only = write_sequence(tmp_path / 'rgb.mcap', frames, config)
     summary = run_demo(rgb_only, tmp_path / 'demo2', checkpoint='none', domain_id=DOMAIN_ID)
     assert summary['depth_topic'] == '' and summary['with_depth'] == 0
