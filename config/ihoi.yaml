@@ -11,8 +11,8 @@ ihoi_node:
     # Input CameraInfo topic ('' = <image namespace>/camera_info); 'none' = use fx, fy, cx, cy. An
     # unusable one (K zero, NaN) is ignored with a warning
     camera_info_topic: ''
-    # Aligned depth sensor_msgs/Image topic (16UC1 mm or 32FC1 m, 0/NaN = no reading), e.g. a
-    # RealSense's aligned_depth_to_color/image_raw; '' = RGB only
+    # Aligned depth Image topic (16UC1 mm or 32FC1 m, 0/NaN = no reading), e.g.
+    # aligned_depth_to_color/image_raw, best with checkpoint rgbd; '' = RGB only
     depth_topic: ''
     # Metres per depth unit; 0 = by encoding (0.001 for 16UC1, 1 for 32FC1) (0 to 10)
     depth_scale: 0.0
@@ -44,7 +44,8 @@ ihoi_node:
     cx: 0.0
     # Principal point y, pixels (as fx); 0 = the image centre (0 to 100000; dynamic)
     cy: 0.0
-    # Object model weights ('' = the shipped ones); 'none' = hands only
+    # Object model weights ('' = the shipped ones); 'rgbd' = the shipped RGB-D model, for a
+    # depth_topic; 'none' = hands only
     checkpoint: ''
     # Finest marching-cubes grid of the object mesh, cells per side (one of 16, 32, 64, 128)
     mesh_resolution: 64

@@ -29,7 +29,8 @@ def add_pipeline_args(parser: argparse.ArgumentParser) -> None:
                         help='which hands get an object: all (each its own), or only the '
                              'largest, the largest right or the largest left')
     parser.add_argument('--checkpoint', default=_DEFAULTS.checkpoint,
-                        help="object model weights: '' = shipped weights, 'none' = hands only")
+                        help="object model weights: '' = shipped weights, 'rgbd' = the shipped "
+                             "RGB-D model (with --depth), 'none' = hands only")
     parser.add_argument('--refine', action='store_true',
                         help='test-time refinement of the hand against the object (slower)')
     parser.add_argument('--refine-iterations', type=int, default=_DEFAULTS.refine_iterations,

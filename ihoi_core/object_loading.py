@@ -3,17 +3,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ihoi_core.sdf import SHIPPED_WEIGHTS
+from ihoi_core.sdf import SHIPPED_RGBD_WEIGHTS, SHIPPED_WEIGHTS
 from ihoi_core.types import ObjectModel
 
 
 def resolve_checkpoint(checkpoint: str) -> Path | None:
-    """'' -> the shipped weights (None if the package has none), 'none' -> None, else the path.
+    """'' -> the shipped weights (None if the package has none), 'rgbd' -> the shipped RGB-D
+    weights, 'none' -> None, else the path.
 
     Raises FileNotFoundError for a named file that does not exist.
     """
     if checkpoint.lower() == 'none':
         return None
+    if checkpoint.lower() == 'rgbd':
+        if not SHIPPED_RGBD_WEIGHTS.is_file():
+            raise FileNotFoundError(f'the RGB-D object model is not installed: '
+                                    f'{SHIPPED_RGBD_WEIGHTS}')
+        return SHIPPED_RGBD_WEIGHTS
     if checkpoint == '':
         return SHIPPED_WEIGHTS if SHIPPED_WEIGHTS.is_file() else None
     path = Path(checkpoint).expanduser()

@@ -17,7 +17,8 @@ class PipelineSettings:
     """The user-facing choices; PipelineConfig holds these and the fixed internals."""
 
     hand: str = 'all'  # which hands get an object: all, largest, right or left
-    checkpoint: str = ''  # object model weights: '' = the shipped ones (if any), 'none' = hands
+    checkpoint: str = ''  # object model weights: '' = the shipped ones (if any), 'rgbd' = the
+    # shipped RGB-D ones, 'none' = hands
     mesh_resolution: int = 64  # finest marching-cubes grid of the object mesh, cells per side
     refine: bool = False  # test-time refinement of the hand against the object
     refine_iterations: int = 6  # its iteration budget (Adam steps); RefineConfig's default

@@ -117,8 +117,8 @@ class NodeSettings:
         '', "Input CameraInfo topic ('' = <image namespace>/camera_info); 'none' = use fx, "
         'fy, cx, cy. An unusable one (K zero, NaN) is ignored with a warning')
     depth_topic: str = parameter(
-        '', "Aligned depth sensor_msgs/Image topic (16UC1 mm or 32FC1 m, 0/NaN = no reading), "
-        "e.g. a RealSense's aligned_depth_to_color/image_raw; '' = RGB only")
+        '', "Aligned depth Image topic (16UC1 mm or 32FC1 m, 0/NaN = no reading), e.g. "
+        "aligned_depth_to_color/image_raw, best with checkpoint rgbd; '' = RGB only")
     depth_scale: float = parameter(
         0.0, 'Metres per depth unit; 0 = by encoding (0.001 for 16UC1, 1 for 32FC1)',
         range=(0.0, 10.0))
@@ -156,8 +156,8 @@ class NodeSettings:
     cy: float = parameter(0.0, 'Principal point y, pixels (as fx); 0 = the image centre',
                           range=_PIXELS, read_only=False, joins_previous=True)
     checkpoint: str = parameter(
-        _PIPELINE.checkpoint, "Object model weights ('' = the shipped ones); 'none' = hands "
-        'only')
+        _PIPELINE.checkpoint, "Object model weights ('' = the shipped ones); 'rgbd' = the "
+        "shipped RGB-D model, for a depth_topic; 'none' = hands only")
     mesh_resolution: int = parameter(
         _PIPELINE.mesh_resolution, 'Finest marching-cubes grid of the object mesh, cells per side',
         choices=MESH_RESOLUTIONS)

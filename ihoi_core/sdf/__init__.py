@@ -9,3 +9,4 @@ Training is in ihoi_core.training, evaluation in ihoi_core.evaluation.
 from pathlib import Path
 
 SHIPPED_WEIGHTS = Path(__file__).parents[1] / 'weights' / 'ihoi_sdf.pt'
+SHIPPED_RGBD_WEIGHTS = SHIPPED_WEIGHTS.with_name('ihoi_sdf_rgbd.pt')  # reads the depth too

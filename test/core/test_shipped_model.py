@@ -7,7 +7,7 @@ import pytest
 from ihoi_core.bench import SAMPLE_IMAGE
 from ihoi_core.image_io import read_image_rgb
 from ihoi_core.object_loading import load_object_model
-from ihoi_core.sdf import SHIPPED_WEIGHTS
+from ihoi_core.sdf import SHIPPED_RGBD_WEIGHTS, SHIPPED_WEIGHTS
 from ihoi_core.pipeline import Pipeline, PipelineConfig
 from ihoi_core.types import CameraIntrinsics
 
@@ -68,3 +68,25 @@ def test_reconstruct_gives_each_hand_of_a_photo_its_own_object(dev_images, tmp_p
         assert 0.01 < (obj.vertices.max(0) - obj.vertices.min(0)).max() < 0.30
         gap = np.linalg.norm(obj.vertices[:, None] - hand.vertices[None, ::10], axis=-1).min()
         assert gap < 0.02  # each object reaches its own hand
+
+
+@pytest.mark.skipif(not SHIPPED_RGBD_WEIGHTS.is_file(), reason='RGB-D weights not installed')
+def test_the_rgbd_checkpoint_is_the_shipped_depth_model_and_places_the_demo_object():
+    from ihoi_core.bench import DEPTH_IMAGE, DEPTH_SAMPLE, depth_sample_intrinsics
+    from ihoi_core.depth import load_depth_file
+    from ihoi_core.object_loading import resolve_checkpoint
+    from ihoi_core.sdf.checkpoint import load_model
+    assert resolve_checkpoint('rgbd') == SHIPPED_RGBD_WEIGHTS
+    assert load_model(SHIPPED_RGBD_WEIGHTS)[0].cfg.depth_inputs
+    pipeline = Pipeline(object_model=load_object_model('rgbd'))
+    image, intrinsics = read_image_rgb(str(DEPTH_IMAGE)), depth_sample_intrinsics()
+    with_depth = pipeline(image, intrinsics, depth=load_depth_file(DEPTH_SAMPLE))
+    rgb_only = pipeline(image, intrinsics)
+    pipeline.close()
+    assert with_depth.object_status == 'ok' and rgb_only.object_status == 'ok'
+    assert with_depth.hand.depth_used
+    truth = json.loads(DEPTH_IMAGE.with_suffix('.json').read_text())
+    wrist = np.asarray(truth['c_T_w'])[:3, 3]
+    depth_z = with_depth.object_mesh.c_vertices[:, 2].mean()
+    rgb_z = rgb_only.object_mesh.c_vertices[:, 2].mean()
+    assert abs(depth_z - wrist[2]) < 0.1 < abs(rgb_z - wrist[2])  # the true hand is 0.83 m away
