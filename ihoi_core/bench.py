@@ -24,6 +24,15 @@ class BenchReport:
     stages_ms: dict[str, list[float]]
     depth_used: int = 0  # runs in which the depth placed a hand (ihoi bench --depth)
 
+    def add(self, result) -> None:
+        """Count one timed PipelineResult."""
+        self.repeats += 1
+        self.hand_found += result.hand is not None
+        self.object_found += result.object_mesh is not None
+        self.depth_used += any(hand.depth_used for hand in result.hands)
+        for stage, ms in result.timings_ms.items():
+            self.stages_ms.setdefault(stage, []).append(ms)
+
     def summary(self) -> dict[str, dict[str, float]]:
         return {stage: {'median': float(np.median(v)), 'p90': float(np.percentile(v, 90)),
                         'mean': float(np.mean(v))} for stage, v in self.stages_ms.items()}
@@ -49,15 +58,10 @@ def run_bench(pipeline, image_path: str = '', repeats: int = 30, warmup: int = 3
     image = read_image_rgb(str(path))
     for _ in range(warmup):
         pipeline(image)
-    stages: dict[str, list[float]] = {}
-    hands = objects = 0
+    report = BenchReport(str(path), 0, 0, 0, {})
     for _ in range(repeats):
-        result = pipeline(image)
-        hands += result.hand is not None
-        objects += result.object_mesh is not None
-        for stage, ms in result.timings_ms.items():
-            stages.setdefault(stage, []).append(ms)
-    return BenchReport(str(path), repeats, hands, objects, stages)
+        report.add(pipeline(image))
+    return report
 
 
 def depth_sample_intrinsics():
@@ -69,26 +73,18 @@ def depth_sample_intrinsics():
     return CameraIntrinsics(**values)
 
 
-def run_depth_bench(pipeline, image_path: str, depth, intrinsics, repeats: int = 30,
-                    warmup: int = 3) -> dict[str, BenchReport]:
+def run_depth_bench(pipeline, image_rgb: np.ndarray, image_name: str, depth, intrinsics,
+                    repeats: int = 30, warmup: int = 3) -> dict[str, BenchReport]:
     """Time the pipeline on one image without and with its aligned depth (a DepthImage),
     alternating which goes first in each repeat; {'rgb': report, 'rgbd': report}."""
-    image = read_image_rgb(image_path)
     modes = {'rgb': {}, 'rgbd': {'depth': depth}}
-    reports = {mode: BenchReport(image_path, 0, 0, 0, {}) for mode in modes}
+    reports = {mode: BenchReport(image_name, 0, 0, 0, {}) for mode in modes}
     for repeat in range(warmup + repeats):
         order = list(modes) if repeat % 2 == 0 else list(modes)[::-1]
         for mode in order:
-            result = pipeline(image, intrinsics, **modes[mode])
-            if repeat < warmup:
-                continue
-            report = reports[mode]
-            report.repeats += 1
-            report.hand_found += result.hand is not None
-            report.object_found += result.object_mesh is not None
-            report.depth_used += any(hand.depth_used for hand in result.hands)
-            for stage, ms in result.timings_ms.items():
-                report.stages_ms.setdefault(stage, []).append(ms)
+            result = pipeline(image_rgb, intrinsics, **modes[mode])
+            if repeat >= warmup:
+                reports[mode].add(result)
     return reports
 
 
@@ -196,14 +192,8 @@ def run_interleaved(pipeline, variants: list[Variant], image_path: str = '', rep
                 if base_config is not None:
                     model.config = replace(base_config, **(variant.inference or {}))
                 result = pipeline(image)
-                if repeat < warmup:
-                    continue
-                report = reports[variant.name]
-                report.repeats += 1
-                report.hand_found += result.hand is not None
-                report.object_found += result.object_mesh is not None
-                for stage, ms in result.timings_ms.items():
-                    report.stages_ms.setdefault(stage, []).append(ms)
+                if repeat >= warmup:
+                    reports[variant.name].add(result)
     finally:
         torch.set_num_threads(base_threads)
         if base_config is not None:

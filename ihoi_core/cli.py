@@ -186,13 +186,13 @@ def _bench_depth(args) -> int:
         if not args.image:
             raise SystemExit('ihoi bench: --depth DEPTH needs the --image it is aligned to')
         image_path, depth_path = args.image, args.depth
-        height, width = read_image_rgb(image_path).shape[:2]
-        intrinsics = intrinsics_for(args, width, height)
+        image = read_image_rgb(image_path)
+        intrinsics = intrinsics_for(args, image.shape[1], image.shape[0])
     else:  # the bundled render and its depth, with the intrinsics that rendered them
         image_path, depth_path = str(DEPTH_IMAGE), str(DEPTH_SAMPLE)
-        intrinsics = depth_sample_intrinsics()
+        image, intrinsics = read_image_rgb(image_path), depth_sample_intrinsics()
     depth = load_depth_file(depth_path, args.depth_scale)
-    reports = run_depth_bench(build_pipeline(args), image_path, depth, intrinsics,
+    reports = run_depth_bench(build_pipeline(args), image, image_path, depth, intrinsics,
                               args.repeats)
     print(depth_bench_table(reports))
     if args.json:

@@ -4,8 +4,9 @@ ApproximateTime-style, for one colour and one depth stream: the depth messages w
 short buffer; a colour frame takes the depth whose stamp is nearest its own, if within the
 tolerance. Each depth message pairs once. A frame whose depth may still be on its way (none
 buffered at or after its stamp) waits for it up to `wait_s`; after a wait in vain, frames stop
-waiting until the next depth message arrives, so a dead depth stream costs one wait. Also the conversion of a depth sensor_msgs/Image
-(16UC1 millimetres, 32FC1 metres; `step` padding and byte order honoured) to a DepthImage.
+waiting until the next depth message arrives, so a dead depth stream costs one wait. Also the
+conversion of a depth sensor_msgs/Image (16UC1 millimetres, 32FC1 metres; `step` padding and
+byte order honoured) to a DepthImage.
 Every reason a frame gets no depth raises or returns an InputError whose kind names it
 ('depth missing', 'depth stale', 'depth encoding', ...), so the node can warn per cause, count
 it on /diagnostics and run the frame RGB-only.

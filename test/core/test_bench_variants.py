@@ -85,6 +85,7 @@ def test_the_depth_bench_alternates_the_modes_and_pairs_their_stages():
     from ihoi_core.bench import (DEPTH_IMAGE, DEPTH_SAMPLE, depth_bench_table,
                                  depth_sample_intrinsics, run_depth_bench)
     from ihoi_core.depth import load_depth_file
+    from ihoi_core.image_io import read_image_rgb
     calls = []
 
     def pipeline(image, intrinsics, depth=None):
@@ -95,7 +96,9 @@ def test_the_depth_bench_alternates_the_modes_and_pairs_their_stages():
     intrinsics = depth_sample_intrinsics()
     depth = load_depth_file(DEPTH_SAMPLE)
     assert (intrinsics.width, intrinsics.height) == depth.depth_m.shape[::-1]
-    reports = run_depth_bench(pipeline, str(DEPTH_IMAGE), depth, intrinsics, repeats=3, warmup=1)
+    image = read_image_rgb(str(DEPTH_IMAGE))
+    reports = run_depth_bench(pipeline, image, str(DEPTH_IMAGE), depth, intrinsics, repeats=3,
+                              warmup=1)
     assert calls == [False, True, True, False, False, True, True, False]
     assert reports['rgbd'].depth_used == 3 and reports['rgb'].depth_used == 0
     assert 'placed by depth: 3' in depth_bench_table(reports)
