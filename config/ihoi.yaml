@@ -20,8 +20,8 @@ ihoi_node:
     # runs RGB-only (0 to 1)
     depth_tolerance_s: 0.02
     # Longest a frame waits for a depth image at or after its stamp, seconds (aligned depth often
-    # arrives after its colour frame); after a wait in vain, frames stop waiting until depth
-    # arrives again (0 to 1)
+    # arrives after its colour frame); frames stop waiting after a wait in vain once no depth has
+    # come for 2 s (0 to 1)
     depth_wait_s: 0.1
     # Input reliability: auto, reliable or best_effort; auto = as the image publishers (reliable if
     # all are) (one of auto, reliable, best_effort)

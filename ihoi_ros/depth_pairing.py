@@ -3,8 +3,9 @@
 ApproximateTime-style, for one colour and one depth stream: the depth messages wait in a
 short buffer; a colour frame takes the depth whose stamp is nearest its own, if within the
 tolerance. Each depth message pairs once. A frame whose depth may still be on its way (none
-buffered at or after its stamp) waits for it up to `wait_s`; after a wait in vain, frames stop
-waiting until the next depth message arrives, so a dead depth stream costs one wait. Also the
+buffered at or after its stamp) waits for it up to `wait_s`. After a wait in vain, frames stop
+waiting once no depth has arrived for `dead_after_s`, so a dead depth stream costs about that
+long of waits, and one frame without its depth does not cost the next one its depth. Also the
 conversion of a depth sensor_msgs/Image (16UC1 millimetres, 32FC1 metres; `step` padding and
 byte order honoured) to a DepthImage.
 Every reason a frame gets no depth raises or returns an InputError whose kind names it
@@ -14,6 +15,7 @@ it on /diagnostics and run the frame RGB-only.
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 
 import numpy as np
@@ -52,19 +54,26 @@ class DepthPairer:
     """The depth buffer; `add` from the depth callback, `take` from the worker (thread-safe)."""
 
     def __init__(self, tolerance_s: float, depth_scale: float = 0.0, buffer_size: int = 8,
-                 wait_s: float = 0.0):
+                 wait_s: float = 0.0, dead_after_s: float = 2.0):
         self.tolerance_ns = int(round(tolerance_s * 1e9))
         self.depth_scale = depth_scale
         self.wait_s = wait_s
+        self.dead_after_s = dead_after_s
         self._buffer: deque = deque(maxlen=buffer_size)  # (stamp_ns, msg), arrival order
         self._arrived = threading.Condition()
         self._waited_in_vain = False
+        self._last_arrival_s = -float('inf')  # time.monotonic() of the newest depth message
 
     def add(self, msg) -> None:
         with self._arrived:
             self._buffer.append((stamp_ns(msg.header), msg))
             self._waited_in_vain = False
+            self._last_arrival_s = time.monotonic()
             self._arrived.notify_all()
+
+    def _stream_dead(self) -> bool:
+        return self._waited_in_vain and \
+            time.monotonic() - self._last_arrival_s >= self.dead_after_s
 
     def _has_depth_from(self, image_stamp_ns: int) -> bool:
         return any(stamp >= image_stamp_ns for stamp, _ in self._buffer)
@@ -73,7 +82,7 @@ class DepthPairer:
         """The depth message paired with a colour frame's stamp (removed from the buffer, with
         every older one); InputError 'depth missing' or 'depth stale' if there is none."""
         with self._arrived:
-            if self.wait_s > 0 and not self._waited_in_vain:
+            if self.wait_s > 0 and not self._stream_dead():
                 self._waited_in_vain = not self._arrived.wait_for(
                     lambda: self._has_depth_from(image_stamp_ns), self.wait_s)
             if not self._buffer:

@@ -127,8 +127,8 @@ class NodeSettings:
         'without one runs RGB-only', range=(0.0, 1.0))
     depth_wait_s: float = parameter(
         0.1, 'Longest a frame waits for a depth image at or after its stamp, seconds (aligned '
-        'depth often arrives after its colour frame); after a wait in vain, frames stop waiting '
-        'until depth arrives again', range=(0.0, 1.0), joins_previous=True)
+        'depth often arrives after its colour frame); frames stop waiting after a wait in vain '
+        'once no depth has come for 2 s', range=(0.0, 1.0), joins_previous=True)
     qos: str = parameter(
         'auto', 'Input reliability: auto, reliable or best_effort; auto = as the image '
         'publishers (reliable if all are)', choices=QOS_CHOICES)

@@ -72,7 +72,7 @@ def test_all_invalid_and_millimetre_floats_are_refused():
 def test_a_frame_waits_for_its_depth_and_a_dead_stream_costs_one_wait():
     import threading
     import time
-    pairer = DepthPairer(0.02, wait_s=30.0)
+    pairer = DepthPairer(0.02, wait_s=30.0, dead_after_s=0.0)
     late = threading.Timer(0.05, pairer.add, [_depth_msg(40 * MS, np.ones((2, 2), np.uint16))])
     late.start()  # the aligned depth arrives after its colour frame
     assert pairer.take(40 * MS).header.stamp.nanosec == 40 * MS
@@ -89,3 +89,16 @@ def test_a_frame_waits_for_its_depth_and_a_dead_stream_costs_one_wait():
     late = threading.Timer(0.05, pairer.add, [_depth_msg(200 * MS, np.ones((2, 2), np.uint16))])
     late.start()
     assert pairer.take(200 * MS).header.stamp.nanosec == 200 * MS
+
+
+def test_after_one_frame_without_depth_the_next_frame_still_waits_for_its_own():
+    import threading
+    pairer = DepthPairer(0.02, wait_s=0.05)
+    pairer.add(_depth_msg(0, np.ones((2, 2), np.uint16)))
+    assert pairer.take(0).header.stamp.nanosec == 0
+    with pytest.raises(InputError):  # frame 1's depth was dropped: a wait in vain
+        pairer.take(33 * MS)
+    pairer.wait_s = 30.0
+    late = threading.Timer(0.05, pairer.add, [_depth_msg(66 * MS, np.ones((2, 2), np.uint16))])
+    late.start()  # the stream is alive (a depth 0.1 s ago): frame 2 waits for its late depth
+    assert pairer.take(66 * MS).header.stamp.nanosec == 66 * MS
