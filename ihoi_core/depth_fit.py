@@ -3,7 +3,7 @@
 The keypoint fit (hand_fit.py) cannot tell a small near hand from a large far one, and
 MediaPipe's metric keypoints tell the size only to some 10-20%. The depth of the whole visible
 hand fixes that; the articulation stays the keypoint fit's:
-1. The fitted hand mesh is rendered (a z-buffer, `mesh_depth`): that is what the camera would
+1. The fitted hand mesh is rendered (its depth image, `raster.mesh_depth`): that is what the camera would
    see of the fit at every pixel, occlusions between fingers included.
 2. Scale about the camera centre (which keeps every projection, so the 2D keypoints stay
    met): k is the trimmed least-squares ratio of the observed over the rendered depth on the
@@ -31,9 +31,9 @@ from scipy.spatial import cKDTree
 
 from ihoi_core.geometry import kabsch
 from ihoi_core.hand_fit import HandFit, reprojection_error
+from ihoi_core.raster import mesh_depth
 from ihoi_core.types import CameraIntrinsics
 
-_MAX_TESTS = 1 << 21  # pixel tests per rasterized chunk of triangles
 MIN_DEPTH_M = 0.05  # a fit nearer the camera than this is broken: no placement
 
 # MediaPipe's wrist against the model's, wrist frame, metres at scale 1 (docs/rgbd.md)
@@ -86,58 +86,6 @@ def strided(intrinsics: CameraIntrinsics, stride: int) -> CameraIntrinsics:
                             intrinsics.cx / stride, intrinsics.cy / stride,
                             len(range(0, intrinsics.width, stride)),
                             len(range(0, intrinsics.height, stride)))
-
-
-def mesh_depth(c_vertices: np.ndarray, faces: np.ndarray,
-               intrinsics: CameraIntrinsics) -> np.ndarray:
-    """(H, W) depth (metres) of the nearest surface of the mesh at every pixel centre, 0 where
-    none: a z-buffer with perspective-correct depth."""
-    h, w = intrinsics.height, intrinsics.width
-    z = c_vertices[:, 2]
-    faces = faces[(z[faces] > 1e-3).all(1)]
-    uv = intrinsics.project(c_vertices)
-    t_uv, t_inv_z = uv[faces], 1.0 / z[faces]
-    lo = np.floor(t_uv.min(1)).astype(np.int64)
-    hi = np.ceil(t_uv.max(1)).astype(np.int64)
-    on = (hi[:, 0] >= 0) & (lo[:, 0] < w) & (hi[:, 1] >= 0) & (lo[:, 1] < h)
-    t_uv, t_inv_z, lo = t_uv[on], t_inv_z[on], np.maximum(lo[on], 0)
-    side = np.minimum(hi[on], [w - 1, h - 1]) - lo + 1
-    side = side.max(1, initial=0) if len(side) else side
-    zbuf = np.full(h * w, np.inf)
-    size = 4
-    done = np.zeros(len(side), bool)
-    while not done.all():  # faces by their box's size: each group tests a size^2 square
-        group = np.flatnonzero(~done & (side <= size))
-        step = max(1, _MAX_TESTS // (size * size))  # bounds the memory of a near mesh
-        for chunk in (group[i:i + step] for i in range(0, len(group), step)):
-            _rasterize(zbuf, t_uv[chunk], t_inv_z[chunk], lo[chunk], size, w, h)
-        done[group] = True
-        size *= 2
-    zbuf[~np.isfinite(zbuf)] = 0.0
-    return zbuf.reshape(h, w)
-
-
-def _rasterize(zbuf: np.ndarray, t_uv: np.ndarray, t_inv_z: np.ndarray, lo: np.ndarray,
-               size: int, w: int, h: int) -> None:
-    """Write the triangles (F, 3, 2) pixels, (F, 3) inverse depths into the flat z-buffer,
-    testing the size x size pixel centres from each triangle's box corner lo (F, 2)."""
-    grid = np.stack(np.meshgrid(np.arange(size), np.arange(size)), -1).reshape(-1, 2)
-    px = lo[:, None, :] + grid[None]  # (F, S, 2)
-    a, b, c = t_uv[:, None, 0], t_uv[:, None, 1], t_uv[:, None, 2]
-
-    def edge(p, q, r):
-        return ((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
-                - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
-
-    area = edge(a, b, c)
-    flat = np.abs(area) < 1e-9
-    area = np.where(flat, 1.0, area)
-    w0, w1 = edge(b, c, px) / area, edge(c, a, px) / area
-    w2 = 1.0 - w0 - w1
-    inside = ~flat & (w0 >= -1e-6) & (w1 >= -1e-6) & (w2 >= -1e-6)
-    inside &= (px[..., 0] >= 0) & (px[..., 0] < w) & (px[..., 1] >= 0) & (px[..., 1] < h)
-    inv_z = w0 * t_inv_z[:, None, 0] + w1 * t_inv_z[:, None, 1] + w2 * t_inv_z[:, None, 2]
-    np.minimum.at(zbuf, px[..., 1][inside] * w + px[..., 0][inside], 1.0 / inv_z[inside])
 
 
 def place_with_depth(fit: HandFit, depth_m: np.ndarray, keypoints_2d: np.ndarray,

@@ -1,8 +1,8 @@
 """Draw a pipeline result over its image: shaded hand and object meshes, keypoints, skeleton.
 
-The meshes are rasterized with all faces at once in numpy (scanline runs, the painter's order
-kept per pixel): each pixel whose centre lies in a front face takes the flat shade of the
-nearest such face. Per-face drawing calls cost more than the whole raster (docs/realtime.md).
+The meshes are rasterized with all faces at once (raster.py): each pixel whose centre lies in a
+front face takes the flat shade of the nearest such face. Per-face drawing calls cost more than
+the whole raster (docs/realtime.md).
 """
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from ihoi_core.hand_model import KEYPOINT_CHAINS
+from ihoi_core.raster import far_to_near, pixel_span, rasterize
 from ihoi_core.types import CameraIntrinsics, PipelineResult
 
 HAND_COLOR = np.array([235, 180, 140], np.float32)  # RGB
@@ -48,70 +49,6 @@ def _front_faces(intr: CameraIntrinsics, c_vertices: np.ndarray, faces: np.ndarr
     return [u_all[c] for c in corners], [v_all[c] for c in corners], depth, shade
 
 
-def _span(coords: list[np.ndarray], size: int) -> tuple[np.ndarray, np.ndarray]:
-    """(F,) first and last pixel along one axis whose centre can lie in each face (its three
-    corners' coordinates), clipped to [0, size) (last < first where none can)."""
-    low = np.minimum(np.minimum(coords[0], coords[1]), coords[2])
-    high = np.maximum(np.maximum(coords[0], coords[1]), coords[2])
-    return (np.maximum(np.ceil(low - 0.5), 0.0),
-            np.minimum(np.floor(high - 0.5), size - 1.0))
-
-
-def rasterize(u: list[np.ndarray], v: list[np.ndarray], order: np.ndarray, height: int,
-              width: int) -> tuple[np.ndarray, int, int]:
-    """The index of the face drawn at each pixel of a height x width image, -1 where none: of
-    the faces whose area holds the pixel's centre, the one latest in `order` (the painter's
-    algorithm). Returns it over the box around the drawn pixels: (h, w) int32 ids, and the
-    box's top row and left column in the image.
-
-    u, v: [(F,)] * 3 pixel coordinates of the faces' corners (pixel i covers [i, i + 1));
-    order: (F,) face indices, far to near.
-    Each face is cut into one run of pixels per pixel row its corners span (scanlines).
-    """
-    nothing = np.full((0, 0), -1, np.int32), 0, 0
-    u = [c[order] - 0.5 for c in u]  # pixel centres at whole coordinates
-    v = [c[order] - 0.5 for c in v]
-    x0, x1 = _span([c + 0.5 for c in u], width)
-    y0, y1 = _span([c + 0.5 for c in v], height)
-    twice_area = (u[1] - u[0]) * (v[2] - v[0]) - (v[1] - v[0]) * (u[2] - u[0])
-    rows = np.where((np.abs(twice_area) > 1e-12) & (x1 >= x0), np.maximum(y1 - y0 + 1, 0), 0)
-    rows = rows.astype(np.int64)
-    if not rows.any():
-        return nothing
-    # Inside the face the edge function of each edge (a, b), (v_a - v_b) x + (u_b - u_a) y +
-    # u_a v_b - u_b v_a, has the sign of the area: on row y that bounds x from below or above
-    # as its x coefficient is positive or negative. A horizontal edge gets a tiny coefficient:
-    # its bound then lies beyond the face's box on the rows it allows, inside on the others.
-    orientation = np.sign(twice_area)
-    row_face = np.repeat(np.arange(len(order)), rows)
-    y = y0[row_face] + (np.arange(len(row_face)) - np.repeat(np.cumsum(rows) - rows, rows))
-    left, right = x0[row_face], x1[row_face]
-    for a, b in ((1, 2), (2, 0), (0, 1)):
-        coeff_x = (v[a] - v[b]) * orientation
-        coeff_x = np.where(np.abs(coeff_x) < 1e-12, 1e-12, coeff_x)
-        slope = (u[a] - u[b]) * orientation / coeff_x
-        offset = (u[b] * v[a] - u[a] * v[b]) * orientation / coeff_x
-        bound = slope[row_face] * y + offset[row_face]
-        is_lower = (coeff_x > 0)[row_face]
-        left = np.where(is_lower, np.maximum(left, np.ceil(bound)), left)
-        right = np.where(is_lower, right, np.minimum(right, np.floor(bound)))
-    runs = np.maximum(right - left + 1, 0).astype(np.int64)
-    drawn = runs > 0
-    if not drawn.any():
-        return nothing
-    # Work in the box around all runs: small buffers, small indices.
-    ox, oy = int(left[drawn].min()), int(y[drawn].min())
-    box = (int(y[drawn].max()) - oy + 1, int(right[drawn].max()) - ox + 1)  # rows, columns
-    first = (y.astype(np.int64) - oy) * box[1] + (left.astype(np.int64) - ox)
-    pixel_run = np.repeat(np.arange(len(runs)), runs)
-    pixel = first[pixel_run] + (np.arange(len(pixel_run)) - np.repeat(np.cumsum(runs) - runs,
-                                                                      runs))
-    best = np.full(box[0] * box[1], -1, np.int64)
-    np.maximum.at(best, pixel, row_face[pixel_run])
-    face_ids = np.where(best >= 0, order[np.maximum(best, 0)], -1).astype(np.int32)
-    return face_ids.reshape(box), oy, ox
-
-
 def render_mesh(canvas: np.ndarray, intr: CameraIntrinsics, c_vertices: np.ndarray,
                 faces: np.ndarray, color: np.ndarray, alpha: float = 0.6) -> None:
     """Flat-shaded rendering of a camera-frame mesh onto canvas (H, W, 3) uint8, blended with
@@ -120,11 +57,8 @@ def render_mesh(canvas: np.ndarray, intr: CameraIntrinsics, c_vertices: np.ndarr
     if not len(depth):
         return
     height, width = canvas.shape[:2]
-    # Far to near; depth quantized to 16 bits for numpy's linear-time (radix) sort.
-    span = max(float(depth.max() - depth.min()), 1e-9)
-    nearness = ((depth.max() - depth) * (65535 / span)).astype(np.uint16)
-    order = np.argsort(nearness, kind='stable')
-    y0, y1 = _span(v, height)
+    order = far_to_near(depth)
+    y0, y1 = pixel_span(v, height)
     rows = float(np.maximum(y1 - y0 + 1, 0).sum())
     scale = 1.0  # a coarser raster where the faces span too many pixel rows
     while rows * scale > MAX_ROWS and scale > 1 / 64:

@@ -5,6 +5,7 @@ from skimage import measure
 
 from ihoi_core import overlay
 from ihoi_core.overlay import render_mesh
+from ihoi_core.raster import pixel_span
 from ihoi_core.types import CameraIntrinsics
 
 INTR = CameraIntrinsics(200.0, 200.0, 40.0, 30.0, 80, 60)
@@ -113,7 +114,7 @@ def test_coarser_raster_for_huge_meshes_covers_the_same_pixels(monkeypatch):
     full = _canvas()
     render_mesh(full, INTR, verts, faces, np.array([255.0, 255.0, 255.0]), alpha=1.0)
     u, v, _, _ = overlay._front_faces(INTR, verts, faces)
-    first, last = overlay._span(v, INTR.height)
+    first, last = pixel_span(v, INTR.height)
     rows = np.maximum(last - first + 1, 0).sum()
     monkeypatch.setattr(overlay, 'MAX_ROWS', int(rows * 0.6))  # half the resolution
     coarse = _canvas()

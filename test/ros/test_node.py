@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,6 +108,12 @@ class Probe:
                 and self.info_pub.get_subscription_count() > 0
                 and all(s.get_publisher_count() > 0 for s in self.subscriptions))
 
+    def listen(self, msg_type, topic: str) -> list:
+        """The messages the node publishes on one more topic, recorded as they come."""
+        messages = []
+        self.subscriptions.append(self.node.create_subscription(
+            msg_type, topic, messages.append, QoSProfile(depth=10)))
+        return messages
 
 
 def spin_until(executor, condition, timeout_s=TIMEOUT_S) -> bool:
@@ -116,6 +123,20 @@ def spin_until(executor, condition, timeout_s=TIMEOUT_S) -> bool:
             return True
         executor.spin_once(timeout_sec=0.05)
     return condition()
+
+
+@contextmanager
+def running(context, node, probe):
+    """An executor spinning the node and the probe; all shut down on the way out."""
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe.node)
+    try:
+        yield executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.node.destroy_node()
 
 
 def image_message(rgb: np.ndarray, sec: int, encoding='bgr8', padding=4,
@@ -174,13 +195,8 @@ class TwoHandsPipeline(FakePipeline):
 def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context, capfd):
     node = make_node(context, TwoHandsPipeline(), hand='all')
     probe = Probe(context)
-    left_states = []
-    probe.subscriptions.append(probe.node.create_subscription(
-        JointState, '/ihoi_node/left/hand_joint_states', left_states.append, QoSProfile(depth=10)))
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(probe.node)
-    try:
+    left_states = probe.listen(JointState, '/ihoi_node/left/hand_joint_states')
+    with running(context, node, probe) as executor:
         assert spin_until(executor, probe.matched), 'probe and node never matched'
         for sec, value in ((1, 7), (2, 9)):  # two hands, then one
             count = len(probe.received['joint_states'])
@@ -198,23 +214,14 @@ def test_a_second_hand_gets_marker_id_1_and_a_delete_when_it_leaves(context, cap
         assert len(probe.received['joint_states']) == 2  # the chosen hand only
         assert [m.header.stamp.sec for m in left_states] == [1]  # the left hand, while seen
         assert 'left hand: object stage failed: RuntimeError: fake' in capfd.readouterr().err
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        probe.node.destroy_node()
 
 
 def test_track_ids_on_hand_tracks_and_a_stamp_going_back_starts_new_tracks(context):
     from visualization_msgs.msg import MarkerArray
     node = make_node(context, FakePipeline())
     probe = Probe(context)
-    tracks = []
-    probe.subscriptions.append(probe.node.create_subscription(
-        MarkerArray, '/ihoi_node/hand_tracks', tracks.append, QoSProfile(depth=10)))
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(probe.node)
-    try:
+    tracks = probe.listen(MarkerArray, '/ihoi_node/hand_tracks')
+    with running(context, node, probe) as executor:
         assert spin_until(executor, probe.matched), 'probe and node never matched'
         for count, sec in enumerate((10, 11, 3), start=1):  # 3: the recording looped
             probe.image_pub.publish(image_message(np.full((48, 64, 3), 9, np.uint8), sec))
@@ -224,10 +231,6 @@ def test_track_ids_on_hand_tracks_and_a_stamp_going_back_starts_new_tracks(conte
         assert spin_until(executor, lambda: len(probe.received['hand_mesh']) == 4)
         assert [m.id for m in probe.received['hand_mesh']] == [0, 0, 0, 1]  # DELETE 0, ADD 1
         assert probe.received['hand_mesh'][2].action == Marker.DELETE
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        probe.node.destroy_node()
 
 
 def test_node_answers_with_input_header_and_survives_every_bad_frame(context, capfd):
@@ -409,18 +412,11 @@ def test_qos_auto_follows_the_image_publisher(context, publisher_reliability, ex
     node = make_node(context, FakePipeline(), qos='auto')
     assert node.image_reliability == ReliabilityPolicy.BEST_EFFORT  # no publisher known yet
     probe = Probe(context, image_qos=QoSProfile(depth=5, reliability=publisher_reliability))
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(probe.node)
-    try:
+    with running(context, node, probe) as executor:
         assert spin_until(executor, node._qos_timer.is_canceled), 'no publisher was seen'
         assert node.image_reliability == expected
         assert spin_until(executor, probe.matched)
         assert _spin_answer(executor, probe, 7)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        probe.node.destroy_node()
 
 
 @pytest.mark.parametrize('qos, expected', [('reliable', ReliabilityPolicy.RELIABLE),
@@ -439,10 +435,7 @@ def test_camera_info_topic_follows_the_remapped_image_topic(context):
                      cli_args=['--ros-args', '-r', 'image:=/cam/color/image_raw'])
     probe = Probe(context, image_topic='/cam/color/image_raw',
                   info_topic='/cam/color/camera_info')
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(probe.node)
-    try:
+    with running(context, node, probe) as executor:
         assert node.camera_info_topic == '/cam/color/camera_info'
         assert spin_until(executor, probe.matched)  # the probe's CameraInfo reaches the node
         probe.info_pub.publish(CameraInfo(width=64, height=48,
@@ -450,10 +443,6 @@ def test_camera_info_topic_follows_the_remapped_image_topic(context):
         assert spin_until(executor, lambda: node._camera_intrinsics is not None)
         assert _spin_answer(executor, probe, 5)
         assert pipeline.intrinsics_seen[-1].fx == 321.0
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        probe.node.destroy_node()
     named = make_node(context, FakePipeline(), camera_info_topic='/other/info')
     off = make_node(context, FakePipeline(), camera_info_topic='none')
     try:
@@ -470,10 +459,7 @@ def test_uncalibrated_camera_info_does_not_block_frames(context, capfd):
     pipeline = FakePipeline()
     node = make_node(context, pipeline, fx=400.0)
     probe = Probe(context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(probe.node)
-    try:
+    with running(context, node, probe) as executor:
         assert spin_until(executor, probe.matched)
         for sec in range(1, 31):
             probe.info_pub.publish(CameraInfo(width=640, height=480))
@@ -495,10 +481,6 @@ def test_uncalibrated_camera_info_does_not_block_frames(context, capfd):
         assert _spin_answer(executor, probe, 100)
         kept = pipeline.intrinsics_seen[-1]
         assert (kept.fx, kept.fy, kept.cx, kept.cy) == (500.0, 510.0, 30.0, 20.0)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        probe.node.destroy_node()
 
 
 def test_mesh_resolution_default_matches_the_object_loader():
