@@ -70,6 +70,9 @@ class AugmentConfig:
     """Training-time perturbations of the conditioning hand, the crop and the colours."""
 
     mp_pose_probability: float = 0.5  # use the MediaPipe-fitted pose where the sample has one
+    # RGB models: the object of a MediaPipe-posed sample is scaled about the camera by the fit's
+    # wrist depth over the true one, as the fit is: one image cannot tell the two apart.
+    scale_mp_targets: bool = False
     articulation_sigma_rad: float = 0.08  # Gaussian noise on each true articulation parameter
     rotation_sigma_rad: float = 0.05  # Gaussian noise on the wrist rotation (axis-angle, per axis)
     translation_sigma_m: tuple[float, float, float] = (0.004, 0.004, 0.010)  # camera x, y, z

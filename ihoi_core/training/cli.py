@@ -28,6 +28,10 @@ def register(subparsers) -> None:
     t.add_argument('--articulation-jitter', type=float,
                    help='Gaussian noise on each articulation parameter, radians '
                    '(default AugmentConfig.articulation_sigma_rad)')
+    t.add_argument('--scale-mp-targets', action='store_true',
+                   help="RGB models: scale the object of a MediaPipe-posed sample about the "
+                   "camera by the fit's depth error, which one image cannot tell "
+                   '(AugmentConfig.scale_mp_targets)')
     t.add_argument('--depth-inputs', action='store_true',
                    help='the RGB-D variant: the network also reads the aligned depth '
                    '(ModelConfig.depth_inputs), trained with the sensor model and sometimes none')
@@ -50,7 +54,8 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig]:
                          checkpoint_every=args.checkpoint_every,
                          init_weights=str(args.init_weights or ''),
                          **{'augment.articulation_sigma_rad': args.articulation_jitter,
-                            'augment.depth_absent_probability': args.depth_absent_probability})
+                            'augment.depth_absent_probability': args.depth_absent_probability,
+                            'augment.scale_mp_targets': args.scale_mp_targets or None})
     model_cfg = replace(ModelConfig(), conditioning=args.conditioning,
                         depth_inputs=args.depth_inputs)
     return model_cfg, cfg

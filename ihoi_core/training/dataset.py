@@ -134,11 +134,21 @@ def perturb_pose(pose: Pose, rng: np.random.Generator, articulation_sigma: float
     return Pose(articulation.astype(np.float32), scale, c_T_w)
 
 
-def to_hand_frame(n_points: np.ndarray, true_c_T_w: np.ndarray, c_T_w: np.ndarray) -> np.ndarray:
-    """(N, 3) points in the true hand's normalized frame -> the normalized frame of c_T_w."""
+def to_hand_frame(n_points: np.ndarray, true_c_T_w: np.ndarray, c_T_w: np.ndarray,
+                  camera_scale: float = 1.0) -> np.ndarray:
+    """(N, 3) points in the true hand's normalized frame -> the normalized frame of c_T_w,
+    scaled by camera_scale about the camera centre on the way."""
     w_points = n_points * NORM_HALF_SIZE_M + NORM_CENTER_W
     w_T_true = invert_transform(c_T_w) @ true_c_T_w
+    w_T_true[:3, :3] *= camera_scale
+    w_T_true[:3, 3] += (camera_scale - 1.0) * (invert_transform(c_T_w)[:3, :3] @ true_c_T_w[:3, 3])
     return ((w_points @ w_T_true[:3, :3].T + w_T_true[:3, 3]) - NORM_CENTER_W) / NORM_HALF_SIZE_M
+
+
+def depth_ratio(true_c_T_w: np.ndarray, c_T_w: np.ndarray) -> float:
+    """How much farther from the camera c_T_w's wrist is than the true one's: one image cannot
+    tell a fit scaled about the camera centre from the truth."""
+    return float(np.linalg.norm(c_T_w[:3, 3]) / max(np.linalg.norm(true_c_T_w[:3, 3]), 1e-6))
 
 
 def collate(crops: list[np.ndarray], crop_Ks: list[np.ndarray], n_points: list[np.ndarray],
@@ -187,18 +197,21 @@ def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random
     for i in indices:
         s = samples[i]
         true_pose = Pose(s.articulation, s.hand_scale, s.c_T_w)
+        camera_scale = 1.0
         if augment is None:
             pose = true_pose
         elif s.mp_detected and rng.random() < augment.mp_pose_probability:
             pose = Pose(s.mp_articulation, s.mp_hand_scale, s.mp_c_T_w)
+            if augment.scale_mp_targets and not depth_inputs:
+                camera_scale = depth_ratio(s.c_T_w, s.mp_c_T_w)
         else:
             pose = perturb_pose(true_pose, rng, augment.articulation_sigma_rad,
                                 augment.rotation_sigma_rad,
                                 np.asarray(augment.translation_sigma_m), augment.scale_sigma)
-        chosen.append((s, pose))
-    all_uv = model_keypoints_uv([p for _, p in chosen], [s.K for s, _ in chosen])
+        chosen.append((s, pose, camera_scale))
+    all_uv = model_keypoints_uv([p for _, p, _ in chosen], [s.K for s, _, _ in chosen])
     crops, Ks, pts, sdfs, depths = [], [], [], [], []
-    for (s, pose), uv in zip(chosen, all_uv):
+    for (s, pose, camera_scale), uv in zip(chosen, all_uv):
         scale_factor, shift = 1.0, (0.0, 0.0)
         if augment is not None:
             jitter = augment.crop_scale_jitter
@@ -211,12 +224,13 @@ def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random
         pick = rng.choice(len(s.sdf_m), size=points_per_sample,
                           replace=len(s.sdf_m) < points_per_sample)
         n_true = s.n_points[pick].astype(np.float64)
-        pts.append(to_hand_frame(n_true, s.c_T_w, pose.c_T_w))
-        sdfs.append(s.sdf_m[pick].astype(np.float32) / NORM_HALF_SIZE_M)
+        pts.append(to_hand_frame(n_true, s.c_T_w, pose.c_T_w, camera_scale))
+        sdfs.append(s.sdf_m[pick].astype(np.float32) * np.float32(camera_scale / NORM_HALF_SIZE_M))
         crops.append(crop)
         Ks.append(crop_K)
         if depth_inputs:
             depth_m = sensed_depth(s, rng, augment, sensor)
             depths.append(np.zeros((crop_size, crop_size), np.float32) if depth_m is None
                           else crop_depth(depth_m, s.K, crop_K, crop_size))
-    return collate(crops, Ks, pts, sdfs, [p for _, p in chosen], depths if depth_inputs else None)
+    return collate(crops, Ks, pts, sdfs, [p for _, p, _ in chosen],
+                   depths if depth_inputs else None)

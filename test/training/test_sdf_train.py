@@ -10,7 +10,7 @@ import torch
 from ihoi_core.sdf.checkpoint import read_checkpoint
 from ihoi_core.sdf.config import (AugmentConfig, DecoderConfig, EncoderConfig, ModelConfig,
                                   TrainConfig)
-from ihoi_core.training.dataset import load_compact, make_batch, to_hand_frame
+from ihoi_core.training.dataset import depth_ratio, load_compact, make_batch, to_hand_frame
 from ihoi_core.training.train import train
 from sdf_fakes import write_fake_dataset
 
@@ -77,11 +77,32 @@ def test_batches_move_labels_into_the_conditioning_hand_frame(fake_data):
     c_true = (n_true * 0.12 + [0.07, 0, -0.04]) @ s.c_T_w[:3, :3].T + s.c_T_w[:3, 3]
     c_shifted = (n_shifted * 0.12 + [0.07, 0, -0.04]) @ shifted[:3, :3].T + shifted[:3, 3]
     np.testing.assert_allclose(c_shifted, c_true, atol=1e-6)  # c_T_w is stored in float32
+    # Scaled about the camera as well: the same point, k times as far along its ray.
+    n_scaled = to_hand_frame(n_true, s.c_T_w, shifted, camera_scale=1.2)
+    c_scaled = (n_scaled * 0.12 + [0.07, 0, -0.04]) @ shifted[:3, :3].T + shifted[:3, 3]
+    np.testing.assert_allclose(c_scaled, 1.2 * c_true, atol=1e-6)
     batch = make_batch(samples, np.array([0, 1]), rng, 64, 1.5, 100, None)
     assert batch.image.shape == (2, 3, 64, 64) and batch.n_points.shape == (2, 100, 3)
     assert batch.sdf.shape == (2, 100) and batch.hand.c_T_w.shape == (2, 4, 4)
     noisy = make_batch(samples, np.array([0, 1]), rng, 64, 1.5, 100, AugmentConfig())
     assert torch.isfinite(noisy.n_points).all() and torch.isfinite(noisy.image).all()
+
+
+def test_mediapipe_posed_labels_follow_the_fits_depth_when_asked(fake_data):
+    samples = load_compact(fake_data, 'train', 512, np.random.default_rng(0))
+    s = samples[0]
+    fit = s.c_T_w.copy()
+    fit[:3, 3] *= 0.8  # a fit 20% nearer the camera, as the 2D keypoints allow
+    samples[0] = replace(s, mp_detected=True, mp_c_T_w=fit)
+    only_mp = AugmentConfig(mp_pose_probability=1.0, crop_scale_jitter=0.0,
+                            crop_shift_jitter=0.0, color_jitter=0.0)
+    plain, scaled = (make_batch(samples, np.array([0]), np.random.default_rng(1), 64, 1.5, 50,
+                                replace(only_mp, scale_mp_targets=flag)) for flag in (False, True))
+    assert depth_ratio(s.c_T_w, fit) == pytest.approx(0.8)
+    np.testing.assert_allclose(scaled.sdf.numpy(), 0.8 * plain.sdf.numpy(), rtol=1e-5)
+    c_plain, c_scaled = ((b.n_points[0].double().numpy() * 0.12 + [0.07, 0, -0.04])
+                         @ fit[:3, :3].T + fit[:3, 3] for b in (plain, scaled))
+    np.testing.assert_allclose(c_scaled, 0.8 * c_plain, atol=1e-5)  # same rays, 0.8 as far
 
 
 def test_evaluation_writes_the_report(fake_data, tmp_path):
