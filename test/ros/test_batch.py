@@ -213,7 +213,9 @@ def test_three_bags_one_damaged_one_without_images_on_two_workers(tmp_path, ray_
 
 
 _INTERRUPTED_RUN = '''
-import io, sys
+import io, signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal, even if started
+# from a background job, whose children inherit SIGINT ignored
 from test_batch import CountedHandsFactory
 from ihoi_ros.batch import BatchConfig, run_batch
 result = run_batch(BatchConfig(inputs=(sys.argv[1],), output=sys.argv[2], workers=2),
@@ -224,9 +226,8 @@ print('exit', result.exit_code, ','.join(r['status'] for r in result.records), f
 
 def test_ctrl_c_keeps_finished_bags_and_a_rerun_does_only_the_rest(tmp_path, ray_env):
     inputs = tmp_path / 'in'
-    per_bag = 8  # 2.4 s a bag: the Ctrl-C after the first lands well before the last is done
     for index in range(5):
-        write_input_bag(inputs / f'bag{index}', 'sqlite3', 'raw', frames([150] * per_bag))
+        write_input_bag(inputs / f'bag{index}', 'sqlite3', 'raw', frames([150] * 4))
     builds = tmp_path / 'builds'
     builds.mkdir()
     output = tmp_path / 'out'
@@ -242,7 +243,7 @@ def test_ctrl_c_keeps_finished_bags_and_a_rerun_does_only_the_rest(tmp_path, ray
     assert 1 <= len(finished) < 5, out
     assert all(json.loads((output / 'bags' / name / 'done.json').read_text())['status']
                == 'complete' for name in finished)
-    assert len(read_rows(output / 'frames.parquet')) == per_bag * len(finished)
+    assert len(read_rows(output / 'frames.parquet')) == 4 * len(finished)
 
     before = {name: (output / 'bags' / name / 'done.json').read_text() for name in finished}
     for build in builds.iterdir():
@@ -254,10 +255,10 @@ def test_ctrl_c_keeps_finished_bags_and_a_rerun_does_only_the_rest(tmp_path, ray
     # the finished bags were not redone: their done records are the first run's
     assert {name: (output / 'bags' / name / 'done.json').read_text()
             for name in finished} == before
-    assert len(read_rows(output / 'frames.parquet')) == per_bag * 5
+    assert len(read_rows(output / 'frames.parquet')) == 4 * 5
     for name in {bag_name(bag) for bag in find_bags([str(inputs)])}:
         assert [row['frame'] for row in read_rows(output / 'bags' / name / 'frames.parquet')
-                ] == list(range(per_bag))
+                ] == [0, 1, 2, 3]
 
 def test_bad_inputs_and_a_foreign_output_folder_are_refused_before_any_work(tmp_path, capsys):
     from ihoi_ros.cli import main
