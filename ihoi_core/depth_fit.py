@@ -3,8 +3,8 @@
 The keypoint fit (hand_fit.py) cannot tell a small near hand from a large far one, and
 MediaPipe's metric keypoints tell the size only to some 10-20%. The depth of the whole visible
 hand fixes that; the articulation stays the keypoint fit's:
-1. The fitted hand mesh is rendered (its depth image, `raster.mesh_depth`): that is what the camera would
-   see of the fit at every pixel, occlusions between fingers included.
+1. The fitted hand mesh is rendered (its depth image, `raster.mesh_depth`): that is what the
+   camera would see of the fit at every pixel, occlusions between fingers included.
 2. Scale about the camera centre (which keeps every projection, so the 2D keypoints stay
    met): k is the trimmed least-squares ratio of the observed over the rendered depth on the
    silhouette's inner pixels (eroded: the sensor loses the edges), starting at their median

@@ -34,7 +34,8 @@ def paired_differences(new: list[dict], old: list[dict], seed: int = 0) -> list[
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m ihoi_core.evaluation.paired',
                                      description=__doc__.split('\n')[0])
-    parser.add_argument('new', type=Path, help='report folder (per_sample.json) of the new weights')
+    parser.add_argument('new', type=Path,
+                        help='report folder (per_sample.json) of the new weights')
     parser.add_argument('old', type=Path, help='report folder of the weights to compare with')
     args = parser.parse_args(argv)
     new, old = (json.loads((folder / 'per_sample.json').read_text())

@@ -139,9 +139,8 @@ def to_hand_frame(n_points: np.ndarray, true_c_T_w: np.ndarray, c_T_w: np.ndarra
     """(N, 3) points in the true hand's normalized frame -> the normalized frame of c_T_w,
     scaled by camera_scale about the camera centre on the way."""
     w_points = n_points * NORM_HALF_SIZE_M + NORM_CENTER_W
-    w_T_true = invert_transform(c_T_w) @ true_c_T_w
-    w_T_true[:3, :3] *= camera_scale
-    w_T_true[:3, 3] += (camera_scale - 1.0) * (invert_transform(c_T_w)[:3, :3] @ true_c_T_w[:3, 3])
+    c_scale = np.diag([camera_scale] * 3 + [1.0])
+    w_T_true = invert_transform(c_T_w) @ c_scale @ true_c_T_w
     return ((w_points @ w_T_true[:3, :3].T + w_T_true[:3, 3]) - NORM_CENTER_W) / NORM_HALF_SIZE_M
 
 

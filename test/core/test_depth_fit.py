@@ -6,11 +6,11 @@ import pytest
 
 from ihoi_core.depth import DepthImage, align_depth, depth_from_raw, load_depth_file
 from ihoi_core.depth_fit import DepthFitConfig, place_with_depth
-from ihoi_core.raster import mesh_depth
 from ihoi_core.geometry import axis_angle_to_matrix_np
 from ihoi_core.hand_fit import HandFit
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.hand_model import forward_kinematics_np, sample_articulation
+from ihoi_core.raster import mesh_depth
 from ihoi_core.types import CameraIntrinsics, InputError
 
 INTR = CameraIntrinsics.default_for(640, 480)

@@ -3,12 +3,12 @@ import numpy as np
 from core_fakes import KnownHands
 
 from ihoi_core.depth_fit import DepthFitConfig
-from ihoi_core.raster import mesh_depth
 from ihoi_core.hand_fit import fit_hand
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.hand_model import forward_kinematics_np
 from ihoi_core.mediapipe_hands import HandDetection
 from ihoi_core.pipeline import Pipeline, PipelineConfig
+from ihoi_core.raster import mesh_depth
 from ihoi_core.types import CameraIntrinsics
 
 INTR = CameraIntrinsics.default_for(640, 480)

@@ -214,8 +214,8 @@ def test_three_bags_one_damaged_one_without_images_on_two_workers(tmp_path, ray_
 
 _INTERRUPTED_RUN = '''
 import io, signal, sys
-signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal, even if started
-# from a background job, whose children inherit SIGINT ignored
+signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C raises, whatever the parent
+# process left SIGINT as (a background job starts its children with it ignored)
 from test_batch import CountedHandsFactory
 from ihoi_ros.batch import BatchConfig, run_batch
 result = run_batch(BatchConfig(inputs=(sys.argv[1],), output=sys.argv[2], workers=2),
