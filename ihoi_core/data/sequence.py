@@ -1,14 +1,17 @@
 """Short rendered video sequences with frame-level truth, for the video layer (tracks,
 smoothing, fusion: ihoi_core/video.py; evaluated by ihoi_core/evaluation/video.py).
 
-Three kinds, each a smooth motion at a fixed camera:
+Four kinds, each a smooth motion at a fixed camera:
 - 'grasp': a right hand approaches an object, closes on it (a synthesized grasp) and moves it;
+- 'turn': the same, but the hand turns the object about the forearm while moving it, so the
+  camera sees its other side (as when a person shows or inspects what they hold);
 - 'crossing': a right and a left hand pass each other, one behind the other;
 - 'return': a right hand leaves the image at one edge and comes back.
 
 The looks (skin, object texture, lights, background) are drawn once per sequence; each frame
-adds fresh sensor noise. Saved as one .npz per sequence (`save_sequence`): images, intrinsics,
-per hand and frame the true articulation, scale, c_T_w, keypoints and visibility, the object's
+adds fresh sensor noise. Saved as one .npz per sequence (`save_sequence`): images, the ray
+caster's exact depth (the evaluation applies the RGB-D sensor model), intrinsics, per hand and
+frame the true articulation, scale, c_T_w, keypoints and visibility, the object's
 surface and its wrist-frame pose, and MediaPipe's fits (the hands-only pipeline) per frame.
 """
 from __future__ import annotations
@@ -31,7 +34,9 @@ from ihoi_core.geometry import axis_angle_to_matrix_np, make_transform, transfor
 from ihoi_core.hand_model import forward_kinematics_np, mirror_wrist_points, sample_articulation
 from ihoi_core.types import CameraIntrinsics
 
-KINDS = ('grasp', 'crossing', 'return')
+KINDS = ('grasp', 'crossing', 'return', 'turn')
+OBJECT_KINDS = ('grasp', 'turn')
+TURN_RAD = 1.4  # how far a 'turn' sequence turns the object about the forearm
 MAX_FITS = 4  # MediaPipe fits stored per frame
 # Palm towards the camera, fingers up: the wrist frame's x (fingers) is the image's -y, its z
 # (out of the back of the hand, away from the palm) the camera's +z.
@@ -47,7 +52,7 @@ class SequenceConfig:
     fps: float = 30.0
     size: int = 256  # square image side, pixels
     noise: float = 2.0  # sensor noise standard deviation, 8-bit levels
-    family: str = 'cylinder'  # object family of a 'grasp' sequence
+    family: str = 'cylinder'  # object family of a 'grasp' or 'turn' sequence
     scene: SceneConfig = field(default_factory=SceneConfig)
 
     def __post_init__(self):
@@ -74,9 +79,10 @@ class Sequence:
     kind: str
     fps: float
     images: np.ndarray  # (N, H, W, 3) uint8
+    depth: np.ndarray | None  # (N, H, W) float32 metres, 0 = background; None in old files
     intrinsics: CameraIntrinsics
     hands: list[HandTrack]
-    o_surface: np.ndarray  # (S, 3) object surface points, object frame ('grasp'; else empty)
+    o_surface: np.ndarray  # (S, 3) object surface points, object frame (OBJECT_KINDS; else empty)
     w_T_o: np.ndarray  # (N, 4, 4) object pose in the first hand's wrist frame
     grasped: np.ndarray  # (N,) bool: the grasp is steady (closed, object moving with the hand)
     fits: dict = field(default_factory=dict)  # MediaPipe's fits per frame (see fit_mediapipe)
@@ -87,18 +93,20 @@ def _smoothstep(t: np.ndarray) -> np.ndarray:
     return t * t * (3.0 - 2.0 * t)
 
 
-def _moved(c_T_w0: np.ndarray, c_offset: np.ndarray, angle: float) -> np.ndarray:
-    """c_T_w0 turned by `angle` about the camera's z through its wrist, then shifted."""
+def _moved(c_T_w0: np.ndarray, c_offset: np.ndarray, angle: float,
+           c_axis: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+    """c_T_w0 turned by `angle` about the camera-frame unit `c_axis` through its wrist, then
+    shifted."""
     c_T_w = c_T_w0.copy()
-    rot = axis_angle_to_matrix_np(np.array([0.0, 0.0, angle]))
+    rot = axis_angle_to_matrix_np(angle * np.asarray(c_axis, np.float64))
     c_T_w[:3, :3] = rot @ c_T_w0[:3, :3]
     c_T_w[:3, 3] = c_T_w0[:3, 3] + c_offset
     return c_T_w
 
 
 def grasp_motion(rng: np.random.Generator, geom: HandGeometry, config: SequenceConfig):
-    """(hands, intrinsics, object, w_T_o (N, 4, 4), grasped (N,), arm) of a 'grasp' sequence:
-    approach (0-35%), close (35-55%), move the object (55-100%)."""
+    """(hands, intrinsics, object, w_T_o (N, 4, 4), grasped (N,), arm) of a 'grasp' or 'turn'
+    sequence: approach (0-35%), close (35-55%), move (and turn) the object (55-100%)."""
     n = config.frames
     obj = make_object(config.family, rng, f'{config.family}_seq')
     geo = ObjectGeometry(obj, rng)
@@ -125,8 +133,13 @@ def grasp_motion(rng: np.random.Generator, geom: HandGeometry, config: SequenceC
     articulation = (open_articulation[None] * (1 - close[:, None, None])
                     + grasp.articulation[None] * close[:, None, None])
     c_arm = c_T_w0[:3, :3] @ arm.w_axis
+    if config.kind == 'turn':  # about the forearm, plus a little in the image plane
+        c_axis = c_arm + np.array([0.0, 0.0, 0.3])
+        c_axis, angle = c_axis / np.linalg.norm(c_axis), TURN_RAD
+    else:
+        c_axis, angle = np.array([0.0, 0.0, 1.0]), 0.5
     c_T_w = np.stack([_moved(c_T_w0, 0.08 * a * c_arm + np.array([0.0, -0.08, 0.03]) * m,
-                             0.5 * m)
+                             angle * m, c_axis)
                       for a, m in zip(approach, move)])
     c_T_o0 = c_T_w0 @ grasp.w_T_o  # where the object waits to be picked up
     w_T_o = np.stack([np.linalg.inv(c_T_w[k]) @ (c_T_w[k] @ grasp.w_T_o if move[k] > 0
@@ -170,7 +183,7 @@ def render_sequence(config: SequenceConfig, seed: int) -> Sequence:
     rng = np.random.default_rng([seed, KINDS.index(config.kind)])
     geom = hand_geometry()
     obj, o_surface = None, np.zeros((0, 3))
-    if config.kind == 'grasp':
+    if config.kind in OBJECT_KINDS:
         hands, intrinsics, obj, w_T_o, grasped, arms = grasp_motion(rng, geom, config)
         o_surface, _ = sample_surface(rng, obj.o_vertices, obj.faces, 4000)
     else:
@@ -185,7 +198,7 @@ def render_sequence(config: SequenceConfig, seed: int) -> Sequence:
         object_look = (texture, *appearance.object_finish(looks_rng))
     lighting = appearance.random_lighting(looks_rng)
     background = random_background(looks_rng, config.size, config.size)
-    images = []
+    images, depth = [], []
     for k in range(config.frames):
         meshes = []
         for hand, arm, (base, vertex_mult) in zip(hands, arms, skins):
@@ -199,13 +212,14 @@ def render_sequence(config: SequenceConfig, seed: int) -> Sequence:
         image = compose(out, background).astype(np.float32)
         image += rng.normal(0.0, config.noise, image.shape)
         images.append(np.clip(image, 0, 255).astype(np.uint8))
+        depth.append(out.depth)
     for hand in hands:
         keypoints = np.stack([intrinsics.project(transform_points(
             hand.c_T_w[k], _w_keypoints(hand, k))) for k in range(config.frames)])
         hand.keypoints_2d = keypoints.astype(np.float32)
         hand.visible = ((keypoints >= 0) & (keypoints < config.size)).all(axis=(1, 2))
-    return Sequence(config.kind, config.fps, np.stack(images), intrinsics, hands, o_surface,
-                    w_T_o, grasped)
+    return Sequence(config.kind, config.fps, np.stack(images), np.stack(depth), intrinsics,
+                    hands, o_surface, w_T_o, grasped)
 
 
 def _w_keypoints(hand: HandTrack, k: int) -> np.ndarray:
@@ -268,6 +282,8 @@ def save_sequence(path: Path, sequence: Sequence) -> None:
               'hand_c_T_w': np.stack([h.c_T_w for h in sequence.hands]),
               'hand_keypoints_2d': np.stack([h.keypoints_2d for h in sequence.hands]),
               'hand_visible': np.stack([h.visible for h in sequence.hands])}
+    if sequence.depth is not None:
+        arrays['depth'] = sequence.depth
     arrays.update({f'mp_{key}': value for key, value in sequence.fits.items()})
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **arrays)
@@ -284,5 +300,6 @@ def load_sequence(path: Path) -> Sequence:
                        data['hand_visible'][j])
              for j, side in enumerate(data['hand_handedness'])]
     fits = {key[3:]: data[key] for key in data.files if key.startswith('mp_')}
-    return Sequence(str(data['kind']), float(data['fps']), data['images'], intrinsics, hands,
-                    data['o_surface'], data['w_T_o'], data['grasped'], fits)
+    depth = data['depth'] if 'depth' in data.files else None
+    return Sequence(str(data['kind']), float(data['fps']), data['images'], depth, intrinsics,
+                    hands, data['o_surface'], data['w_T_o'], data['grasped'], fits)

@@ -69,7 +69,10 @@ def register(subparsers) -> None:
                               'rendered sequences (ihoi data sequence; docs/video.md)')
     v.add_argument('sequences', nargs='+', type=Path, help='.npz files of ihoi data sequence')
     v.add_argument('-o', '--out', type=Path, help='write the report JSON here')
-    v.add_argument('--checkpoint', default='', help="object weights ('' = shipped)")
+    v.add_argument('--checkpoint', default=None,
+                   help="object weights (default: the shipped ones, 'rgbd' with --depth)")
+    v.add_argument('--depth', action='store_true',
+                   help="RGB-D: each frame's depth through the sensor model, into the pipeline")
     v.add_argument('--min-cutoff-hz', type=float, default=None, help='One Euro min cutoff')
     v.add_argument('--beta', type=float, default=None, help='One Euro beta')
     v.add_argument('--no-fusion', action='store_true', help='per-frame objects only')
@@ -227,10 +230,14 @@ def _eval_video(args) -> int:
         settings = replace(settings, smoothing_min_cutoff_hz=args.min_cutoff_hz)
     if args.beta is not None:
         settings = replace(settings, smoothing_beta=args.beta)
-    report = evaluate_sequences(args.sequences, settings.video_config(), args.checkpoint)
+    checkpoint = args.checkpoint if args.checkpoint is not None else \
+        ('rgbd' if args.depth else '')
+    report = evaluate_sequences(args.sequences, settings.video_config(), checkpoint,
+                                depth=args.depth)
     report['settings'] = {'smoothing_min_cutoff_hz': settings.smoothing_min_cutoff_hz,
                           'smoothing_beta': settings.smoothing_beta,
-                          'fuse_object': settings.fuse_object}
+                          'fuse_object': settings.fuse_object, 'depth': args.depth,
+                          'checkpoint': checkpoint}
     print(format_report(report))
     if args.out:
         write_report(report, args.out)

@@ -13,9 +13,12 @@ fitted hand by its 2D keypoints) it reports:
   filter's own lag is also measured against the raw fits it was given ('vs raw');
 - id switches: changes of the matched track id along a true hand (a new id after leaving the
   image counts);
-- object ('grasp' sequences, steady part): F@5 in the wrist frame per frame (raw) and fused,
-  and the mesh's frame-to-frame change (Chamfer between consecutive meshes, mm);
+- object ('grasp' and 'turn' sequences, steady part): F@5 in the wrist frame per frame (raw)
+  and fused, and the mesh's frame-to-frame change (Chamfer between consecutive meshes, mm);
 - the extra time per frame of VideoPipeline.update.
+With `depth`, each frame's exact depth goes through the RGB-D sensor model (data/depth_sensor.py,
+fresh noise per frame) and into the pipeline with the image: the hands are placed by depth and
+the object model gets the depth too (the RGB-D weights by default).
 """
 from __future__ import annotations
 
@@ -35,6 +38,8 @@ from ihoi_core.sdf.meshing import mesh_from_grid
 MATCH_FRACTION = 0.25  # a fit matches a true hand within this share of its keypoint box
 MAX_LAG = 6  # frames searched either way
 SURFACE_POINTS = 20000  # per sampling of a mesh (two samplings are ~1 mm apart: the floor)
+ORACLE_RESOLUTION = 64  # points per side of the oracle fusion's grid around the object
+OBSERVED_WEIGHT = 10.0  # in the oracle fusion, a grid point the depth saw counts this many frames
 
 
 @dataclass
@@ -49,6 +54,7 @@ class _Frame:
     raw_mesh: np.ndarray | None  # (S, 3) surface points of the per-frame object, wrist frame
     mesh: np.ndarray | None  # the fused object, wrist frame
     grid: tuple | None = None  # (grid, mirrored) of the first hand in a steady grasp frame
+    depth: np.ndarray | None = None  # ... and the depth it was predicted from (with depth)
 
 
 def second_difference_rms(series: np.ndarray, runs: list[slice]) -> float:
@@ -124,16 +130,21 @@ def _w_points(mesh, c_T_w: np.ndarray, rng: np.random.Generator) -> np.ndarray |
     return transform_points(invert_transform(np.asarray(c_T_w, np.float64)), c_points)
 
 
-def run_sequence(sequence, video, rng: np.random.Generator
+def run_sequence(sequence, video, rng: np.random.Generator, depth: bool = False
                  ) -> tuple[list, list[float], list[float]]:
     """Per true hand a list (per frame) of _Frame or None, the update times (ms) and the times
-    of the per-frame meshing that fusion skips (ms, with fusion on)."""
+    of the per-frame meshing that fusion skips (ms, with fusion on). depth: feed each frame's
+    depth through the sensor model (the sequence must have it)."""
+    from ihoi_core.data.depth_sensor import simulate_depth
     from ihoi_core.sdf.object_model import grid_mesh
+    if depth and sequence.depth is None:
+        raise ValueError('this sequence has no depth: render it again with ihoi data sequence')
     n = len(sequence.images)
     frames = [[None] * n for _ in sequence.hands]
     update_ms, skipped_ms = [], []
     for k, image in enumerate(sequence.images):
-        result = video.pipeline(image, sequence.intrinsics)
+        depth_kw = {'depth': simulate_depth(sequence.depth[k], rng)} if depth else {}
+        result = video.pipeline(image, sequence.intrinsics, **depth_kw)
         grids = video.recorder.take() if video.recorder is not None else {}
         raw_hands = list(result.hands)
         raw_meshes = {id(item.hand): item.mesh for item in result.objects}
@@ -159,7 +170,7 @@ def run_sequence(sequence, video, rng: np.random.Generator
                 _w_points(raw_meshes.get(id(raw)), raw.c_T_w, rng),
                 _w_points(meshes.get(id(hand)), hand.c_T_w, rng))
             if j == 0 and sequence.grasped[k] and id(raw) in grids:
-                frame.grid = grids[id(raw)]
+                frame.grid, frame.depth = grids[id(raw)], depth_kw.get('depth')
             frames[j][k] = frame
     return frames, update_ms, skipped_ms
 
@@ -209,13 +220,19 @@ def object_figures(sequence, frames: list) -> dict:
     if not len(sequence.o_surface) or not steady:
         return {}
     raw_f, fused_f, raw_change, fused_change, raw_floor, fused_floor = [], [], [], [], [], []
+    raw_c, fused_c = [], []
     previous = None
     for k in steady:
         w_truth = transform_points(sequence.w_T_o[k], sequence.o_surface)
+        c_truth = transform_points(sequence.hands[0].c_T_w[k], w_truth)
         frame = frames[k]
-        for points, scores in ((frame.raw_mesh, raw_f), (frame.mesh, fused_f)):
+        for points, c_T_w, scores, c_scores in ((frame.raw_mesh, frame.raw_c_T_w, raw_f, raw_c),
+                                                (frame.mesh, frame.c_T_w, fused_f, fused_c)):
             if points is not None:
                 scores.append(point_metrics(points[:SURFACE_POINTS], w_truth)['f5'])
+                c_points = transform_points(np.asarray(c_T_w, np.float64),
+                                            points[:SURFACE_POINTS])
+                c_scores.append(point_metrics(c_points, c_truth)['f5'])
         if previous is not None:
             for now, before, changes, floors in (
                     (frame.raw_mesh, previous.raw_mesh, raw_change, raw_floor),
@@ -229,8 +246,10 @@ def object_figures(sequence, frames: list) -> dict:
     mean = (lambda v: float(np.mean(v)) if v else float('nan'))
     return {'steady_frames': len(steady), 'f5_per_frame': mean(raw_f), 'f5_fused': mean(fused_f),
             'f5_fused_last': fused_f[-1] if fused_f else float('nan'),
+            'f5_camera_per_frame': mean(raw_c), 'f5_camera_fused': mean(fused_c),
             'f5_best_frame': max(raw_f) if raw_f else float('nan'),
             **bias_figures(sequence, [(k, frames[k].grid) for k in steady]),
+            'f5_oracle_fusion': oracle_fusion_f5(sequence, [(k, frames[k]) for k in steady]),
             'mesh_change_per_frame_mm': mean(raw_change), 'mesh_change_fused_mm':
             mean(fused_change), 'mesh_change_floor_per_frame_mm': mean(raw_floor),
             'mesh_change_floor_fused_mm': mean(fused_floor)}
@@ -253,6 +272,46 @@ def sdf_at(grid: np.ndarray, mirrored: bool, w_points: np.ndarray) -> np.ndarray
     values = torch.nn.functional.grid_sample(volume, coords.reshape(1, 1, 1, -1, 3),
                                              padding_mode='border', align_corners=True)
     return values.reshape(-1).numpy().astype(np.float64) * NORM_HALF_SIZE_M
+
+
+def oracle_fusion_f5(sequence, rows: list[tuple[int, _Frame]]) -> float:
+    """F@5 of the steady frames' grids fused in the object's true frame: what a fusion with a
+    perfect registration of the object could reach (against the camera-frame F@5 per frame).
+    Each grid is placed by its own fitted hand; with depth, the grid points that the frame's
+    depth saw (free space in front of a reading, or its surface) count OBSERVED_WEIGHT times."""
+    rows = [(k, f) for k, f in rows if f.grid is not None]
+    if len(rows) < 2:
+        return float('nan')
+    from skimage import measure
+    lo, hi = sequence.o_surface.min(0) - 0.03, sequence.o_surface.max(0) + 0.03
+    n = ORACLE_RESOLUTION
+    axes = [np.linspace(lo[i], hi[i], n) for i in range(3)]
+    o_points = np.stack(np.meshgrid(*axes, indexing='ij'), -1).reshape(-1, 3)
+    truncation = FusionConfig().truncation * NORM_HALF_SIZE_M
+    total, weight = np.zeros(len(o_points)), np.zeros(len(o_points))
+    K = sequence.intrinsics
+    for k, frame in rows:
+        c_points = transform_points(sequence.hands[0].c_T_w[k] @ sequence.w_T_o[k], o_points)
+        w_points = transform_points(invert_transform(np.asarray(frame.raw_c_T_w, np.float64)),
+                                    c_points)
+        values = np.clip(sdf_at(frame.grid[0], frame.grid[1], w_points), -truncation,
+                         truncation)
+        weights = np.ones(len(o_points))
+        if frame.depth is not None:
+            uv = np.rint(K.project(c_points)).astype(np.int64)
+            inside = ((uv >= 0) & (uv < [K.width, K.height])).all(1) & (c_points[:, 2] > 0)
+            reading = np.zeros(len(o_points))
+            reading[inside] = frame.depth[uv[inside, 1], uv[inside, 0]]
+            seen = (reading > 0) & (reading - c_points[:, 2] > -truncation)
+            weights[seen] = OBSERVED_WEIGHT
+        total += weights * values
+        weight += weights
+    fused = (total / weight).reshape(n, n, n)
+    if not (fused < 0).any() or not (fused > 0).any():
+        return 0.0
+    verts, faces, _, _ = measure.marching_cubes(fused, 0.0, spacing=tuple((hi - lo) / (n - 1)))
+    o_pred = sample_surface(verts + lo, faces, SURFACE_POINTS, np.random.default_rng(0))
+    return point_metrics(o_pred, sequence.o_surface)['f5']
 
 
 def bias_figures(sequence, grids: list[tuple[int, tuple | None]], points: int = 4000) -> dict:
@@ -294,8 +353,9 @@ def bias_figures(sequence, grids: list[tuple[int, tuple | None]], points: int = 
 
 
 def evaluate_sequences(paths: list[Path], video_config, checkpoint: str = '',
-                       seed: int = 0) -> dict:
-    """The figures of every sequence file, and their summary over the sequences."""
+                       seed: int = 0, depth: bool = False) -> dict:
+    """The figures of every sequence file, and their summary over the sequences (with `depth`:
+    RGB-D, module doc)."""
     from ihoi_core.data.sequence import load_sequence
     from ihoi_core.object_loading import load_object_model
     from ihoi_core.pipeline import Pipeline, PipelineConfig
@@ -308,7 +368,7 @@ def evaluate_sequences(paths: list[Path], video_config, checkpoint: str = '',
         for path in paths:
             sequence = load_sequence(path)
             video = VideoPipeline(pipeline, video_config)
-            frames, update_ms, skipped_ms = run_sequence(sequence, video, rng)
+            frames, update_ms, skipped_ms = run_sequence(sequence, video, rng, depth)
             if video.recorder is not None:
                 pipeline.object_model = video.recorder.model  # the next sequence wraps anew
             report['sequences'].append({
@@ -348,6 +408,12 @@ def summary(sequences: list[dict]) -> dict:
     if objects:
         out['f5_ratio'] = float(np.nanmean([o['f5_fused'] / o['f5_per_frame'] for o in objects
                                             if o['f5_per_frame'] > 0]))
+        out['f5_camera_ratio'] = float(np.nanmean(
+            [o['f5_camera_fused'] / o['f5_camera_per_frame'] for o in objects
+             if o['f5_camera_per_frame'] > 0]))
+        out['f5_camera_ratio_oracle_fusion'] = float(np.nanmean(
+            [o['f5_oracle_fusion'] / o['f5_camera_per_frame'] for o in objects
+             if o['f5_camera_per_frame'] > 0]))
         out['f5_ratio_mean_field'] = float(np.nanmean(
             [o.get('f5_mean_field', np.nan) / o['f5_per_frame'] for o in objects
              if o['f5_per_frame'] > 0]))
@@ -391,7 +457,10 @@ def format_report(report: dict) -> str:
         if o:
             lines.append(f"  object over {o['steady_frames']} steady frames: F@5 per frame "
                          f"{o['f5_per_frame']:.3f}, fused {o['f5_fused']:.3f} (last "
-                         f"{o['f5_fused_last']:.3f}); mesh change "
+                         f"{o['f5_fused_last']:.3f}); camera frame "
+                         f"{o['f5_camera_per_frame']:.3f}, fused {o['f5_camera_fused']:.3f}, "
+                         f"fused in the true object frame {o['f5_oracle_fusion']:.3f}; "
+                         f"mesh change "
                          f"{o['mesh_change_per_frame_mm']:.2f}"
                          f" -> {o['mesh_change_fused_mm']:.2f} mm (sampling floor "
                          f"{o['mesh_change_floor_per_frame_mm']:.2f}, "
@@ -414,7 +483,9 @@ def format_report(report: dict) -> str:
                  f"{m['update_ms_median']:.1f} ms/frame median (goal <= 10), per-frame meshing "
                  f"skipped {m['skipped_mesh_ms_median']:.1f} ms")
     if 'f5_ratio' in m:
-        lines.append(f"object: fused/per-frame F@5 {m['f5_ratio']:.2f} (goal >= 1.2), mesh "
+        lines.append(f"object: fused/per-frame F@5 {m['f5_ratio']:.2f} (goal >= 1.2; camera "
+                     f"frame {m['f5_camera_ratio']:.2f}; fused in the true object frame "
+                     f"{m['f5_camera_ratio_oracle_fusion']:.2f}), mesh "
                      f"change ratio {m['mesh_change_ratio']:.2f}, above the sampling floor "
                      f"{m['mesh_change_ratio_above_floor']:.2f} (goal <= 0.3); ceiling: the mean "
                      f"of all steady frames' grids {m['f5_ratio_mean_field']:.2f}x, the best "

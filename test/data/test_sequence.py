@@ -48,3 +48,31 @@ def test_crossing_hands_swap_sides():
     x_right, x_left = (h.keypoints_2d[:, :, 0].mean(1) for h in (right, left))
     assert x_right[0] < x_left[0] and x_right[-1] > x_left[-1]
     assert right.c_T_w[0, 2, 3] < left.c_T_w[0, 2, 3]  # the right hand passes in front
+
+
+def test_a_turn_sequence_turns_the_held_object_and_keeps_its_depth(tmp_path):
+    sequence = render_sequence(SequenceConfig(kind='turn', frames=12, size=96), seed=0)
+    steady = np.flatnonzero(sequence.grasped)
+    assert len(steady) >= 3
+    first, last = steady[0], steady[-1]
+    np.testing.assert_allclose(sequence.w_T_o[first], sequence.w_T_o[last], atol=1e-9)
+    c_R = sequence.hands[0].c_T_w[:, :3, :3]
+    turned = np.degrees(np.arccos((np.trace(c_R[first].T @ c_R[last]) - 1) / 2))
+    assert turned > 30.0  # a 'grasp' sequence turns only in the image plane, by 0.5 rad in all
+    depth = sequence.depth
+    assert depth.shape == (12, 96, 96) and depth.dtype == np.float32
+    wrist_z = sequence.hands[0].c_T_w[:, 2, 3]
+    for k in (0, last):
+        seen = depth[k][depth[k] > 0]
+        assert len(seen) > 100 and abs(np.median(seen) - wrist_z[k]) < 0.15
+    sequence.fits = {'count': np.zeros(12, np.int32)}
+    save_sequence(tmp_path / 't.npz', sequence)
+    np.testing.assert_array_equal(load_sequence(tmp_path / 't.npz').depth, depth)
+
+
+def test_a_sequence_saved_without_depth_loads_with_none(tmp_path):
+    sequence = render_sequence(SequenceConfig(kind='return', frames=2, size=64), seed=0)
+    sequence.depth = None
+    sequence.fits = {'count': np.zeros(2, np.int32)}
+    save_sequence(tmp_path / 'old.npz', sequence)
+    assert load_sequence(tmp_path / 'old.npz').depth is None

@@ -4,8 +4,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ihoi_core.evaluation.video import (bias_figures, lag_frames, match_truth,
-                                        second_difference_rms)
+from ihoi_core.evaluation.video import (_Frame, bias_figures, lag_frames, match_truth,
+                                        oracle_fusion_f5, run_sequence, second_difference_rms)
+from ihoi_core.types import CameraIntrinsics
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.sdf.meshing import grid_axis
 
@@ -65,3 +66,67 @@ def test_bias_figures_split_a_shared_offset_from_the_frame_to_frame_part():
     assert out['within_5mm_per_frame'] == pytest.approx(np.mean(np.abs(offsets_m) < 0.005),
                                                         abs=0.01)
     assert 0.0 < out['f5_mean_field'] <= 1.0
+
+
+class _DepthProbe:
+    """A stand-in VideoPipeline whose pipeline finds no hand and keeps the depth it is given."""
+
+    def __init__(self):
+        self.depths, self.recorder = [], None
+        self.pipeline = self._pipeline
+
+    def _pipeline(self, image, intrinsics, depth=None):
+        self.depths.append(depth)
+        return SimpleNamespace(hands=[], objects=[])
+
+    def update(self, result, stamp_s, grids):
+        pass
+
+
+def test_run_sequence_feeds_each_frame_sensor_depth_and_refuses_a_sequence_without():
+    clean = np.zeros((3, 32, 32), np.float32)
+    clean[:, 8:24, 8:24] = 0.5
+    truth = SimpleNamespace(keypoints_2d=np.zeros((3, 21, 2)))
+    sequence = SimpleNamespace(images=np.zeros((3, 32, 32, 3), np.uint8), depth=clean,
+                               intrinsics=None, hands=[truth], fps=30.0,
+                               grasped=np.zeros(3, bool))
+    probe = _DepthProbe()
+    run_sequence(sequence, probe, np.random.default_rng(0), depth=True)
+    assert len(probe.depths) == 3
+    for depth in probe.depths:
+        assert depth.shape == (32, 32) and (depth[0] == 0).all()  # background: no reading
+        inside = depth[12:20, 12:20]
+        assert np.abs(inside[inside > 0] - 0.5).max() < 0.01 and (inside > 0).mean() > 0.5
+    assert not np.array_equal(probe.depths[0], probe.depths[1])  # fresh noise per frame
+    run_sequence(sequence, probe, np.random.default_rng(0), depth=False)
+    assert probe.depths[-1] is None
+    sequence.depth = None
+    with pytest.raises(ValueError, match='no depth'):
+        run_sequence(sequence, probe, np.random.default_rng(0), depth=True)
+
+
+def test_oracle_fusion_of_exact_grids_recovers_the_object_and_weights_what_depth_saw():
+    rng = np.random.default_rng(2)
+    radius_n, frames = 0.25, 3
+    directions = rng.normal(size=(3000, 3))
+    o_surface = directions / np.linalg.norm(directions, axis=1, keepdims=True) * (
+        radius_n * NORM_HALF_SIZE_M)
+    w_T_o = np.tile(np.eye(4), (frames, 1, 1))
+    w_T_o[:, :3, 3] = NORM_CENTER_W
+    c_T_w = np.tile(np.eye(4), (frames, 1, 1))
+    c_T_w[:, :3, 3] = [-0.07, 0.0, 0.5]
+    intrinsics = CameraIntrinsics(300.0, 300.0, 64.0, 64.0, 128, 128)
+    sequence = SimpleNamespace(o_surface=o_surface, w_T_o=w_T_o, intrinsics=intrinsics,
+                               hands=[SimpleNamespace(c_T_w=c_T_w)])
+
+    def frame(offset_n, depth=None):
+        return _Frame(None, c_T_w[0], None, c_T_w[0], 0, None, None,
+                      (_sphere_grid(radius_n, offset_n), False), depth)
+    exact = oracle_fusion_f5(sequence, [(k, frame(0.0)) for k in range(frames)])
+    assert exact > 0.95
+    shrunk = [(0, frame(0.1)), (1, frame(0.1)), (2, frame(0.0))]  # two grids 12 mm too small
+    assert oracle_fusion_f5(sequence, shrunk) < 0.5
+    # depth everywhere in front of the sphere's centre: the exact frame's grid points weigh 10x
+    seen = np.full((128, 128), 0.5 + NORM_CENTER_W[2], np.float32)
+    weighted = [(0, frame(0.1)), (1, frame(0.1)), (2, frame(0.0, seen))]
+    assert oracle_fusion_f5(sequence, weighted) > oracle_fusion_f5(sequence, shrunk) + 0.2
