@@ -37,7 +37,10 @@ from ihoi_core.sdf.meshing import mesh_from_grid
 
 MATCH_FRACTION = 0.25  # a fit matches a true hand within this share of its keypoint box
 MAX_LAG = 6  # frames searched either way
-SURFACE_POINTS = 20000  # per sampling of a mesh (two samplings are ~1 mm apart: the floor)
+SURFACE_POINTS = 20000  # per sampling of a mesh, for the F-scores
+# Per sampling of a steady-grasp mesh, for the mesh change: two samplings of one mesh are
+# ~1 mm apart at 20,000 points and ~0.5 mm at 100,000 (the measure's floor).
+CHANGE_POINTS = 100_000
 ORACLE_RESOLUTION = 64  # points per side of the oracle fusion's grid around the object
 OBSERVED_WEIGHT = 10.0  # in the oracle fusion, a grid point the depth saw counts this many frames
 
@@ -55,6 +58,8 @@ class _Frame:
     mesh: np.ndarray | None  # the fused object, wrist frame
     grid: tuple | None = None  # (grid, mirrored) of the first hand in a steady grasp frame
     depth: np.ndarray | None = None  # ... and the depth it was predicted from (with depth)
+    raw_dense: np.ndarray | None = None  # (2 CHANGE_POINTS, 3) float32 of raw_mesh's surface
+    dense: np.ndarray | None = None  # ... and of mesh's (the first hand, steady grasp frames)
 
 
 def second_difference_rms(series: np.ndarray, runs: list[slice]) -> float:
@@ -121,12 +126,13 @@ def match_truth(true_keypoints: list[np.ndarray], hands: list) -> list[int | Non
     return out
 
 
-def _w_points(mesh, c_T_w: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
-    """(2 SURFACE_POINTS, 3) wrist-frame points on a camera-frame mesh: two independent
-    samplings, whose distance is the sampling floor of the mesh-change measure."""
+def _w_points(mesh, c_T_w: np.ndarray, rng: np.random.Generator,
+              points: int = SURFACE_POINTS) -> np.ndarray | None:
+    """(2 points, 3) wrist-frame points on a camera-frame mesh: two independent samplings,
+    whose distance is the sampling floor of the mesh-change measure."""
     if mesh is None or len(mesh.faces) == 0:
         return None
-    c_points = sample_surface(mesh.c_vertices, mesh.faces, 2 * SURFACE_POINTS, rng)
+    c_points = sample_surface(mesh.c_vertices, mesh.faces, 2 * points, rng)
     return transform_points(invert_transform(np.asarray(c_T_w, np.float64)), c_points)
 
 
@@ -171,6 +177,12 @@ def run_sequence(sequence, video, rng: np.random.Generator, depth: bool = False
                 _w_points(meshes.get(id(hand)), hand.c_T_w, rng))
             if j == 0 and sequence.grasped[k] and id(raw) in grids:
                 frame.grid, frame.depth = grids[id(raw)], depth_kw.get('depth')
+            if j == 0 and sequence.grasped[k]:
+                dense = [_w_points(mesh, c_T_w, rng, CHANGE_POINTS) for mesh, c_T_w in
+                         ((raw_meshes.get(id(raw)), raw.c_T_w), (meshes.get(id(hand)),
+                                                                  hand.c_T_w))]
+                frame.raw_dense, frame.dense = (None if d is None else d.astype(np.float32)
+                                                for d in dense)
             frames[j][k] = frame
     return frames, update_ms, skipped_ms
 
@@ -235,10 +247,10 @@ def object_figures(sequence, frames: list) -> dict:
                 c_scores.append(point_metrics(c_points, c_truth)['f5'])
         if previous is not None:
             for now, before, changes, floors in (
-                    (frame.raw_mesh, previous.raw_mesh, raw_change, raw_floor),
-                    (frame.mesh, previous.mesh, fused_change, fused_floor)):
+                    (frame.raw_dense, previous.raw_dense, raw_change, raw_floor),
+                    (frame.dense, previous.dense, fused_change, fused_floor)):
                 if now is not None and before is not None:
-                    n = SURFACE_POINTS
+                    n = CHANGE_POINTS
                     changes.append(chamfer_mm(now[:n], before[:n]))
                     floors.append(0.5 * (chamfer_mm(now[:n], now[n:])
                                          + chamfer_mm(before[:n], before[n:])))
@@ -423,8 +435,8 @@ def summary(sequences: list[dict]) -> dict:
         for key in ('sdf_error_rms_mm', 'sdf_bias_rms_mm', 'sdf_deviation_rms_mm',
                     'within_5mm_per_frame', 'within_5mm_mean_field'):
             out[key] = float(np.mean([o[key] for o in with_bias])) if with_bias else float('nan')
-        # Above the sampling floor (two samplings of one mesh are ~1 mm apart at 20000 points):
-        # the change of the surfaces themselves.
+        # Above the sampling floor (two samplings of one mesh are ~0.5 mm apart at
+        # CHANGE_POINTS): the change of the surfaces themselves.
         out['mesh_change_ratio_above_floor'] = float(np.nanmean(
             [max(o['mesh_change_fused_mm'] - o['mesh_change_floor_fused_mm'], 0.0)
              / (o['mesh_change_per_frame_mm'] - o['mesh_change_floor_per_frame_mm'])
