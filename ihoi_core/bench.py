@@ -338,7 +338,8 @@ def object_stage_parts(pipeline, image_path: str = '', repeats: int = 15, warmup
 
 
 def main(argv=None) -> int:
-    """Print object_stage_parts for the pipeline the bench would build (one hand)."""
+    """Print object_stage_parts for the pipeline the bench would build (one hand); with several
+    --checkpoint, for each, their repeats interleaved."""
     import argparse
 
     from ihoi_core.settings import PipelineSettings, build_pipeline
@@ -347,15 +348,29 @@ def main(argv=None) -> int:
     parser.add_argument('--image', default='', help='default: the embedded 640x480 sample')
     parser.add_argument('--repeats', type=int, default=15)
     parser.add_argument('--torch-threads', type=int, default=PipelineSettings.torch_threads)
+    parser.add_argument('--checkpoint', action='append',
+                        help="object weights ('' = the shipped ones, the default); repeat it "
+                        'to time several, repeat by repeat in turn')
     args = parser.parse_args(argv)
-    pipeline = build_pipeline(PipelineSettings(hand='largest', max_hands=1,
-                                               torch_threads=args.torch_threads))
-    parts, queried = object_stage_parts(pipeline, args.image, args.repeats)
-    print(f'object stage, {args.repeats} runs, {queried} points queried per frame, torch '
-          f'threads {args.torch_threads}, cpus: {os.cpu_count()}')
-    print(f'{"part":<10}{"median ms":>12}{"p90 ms":>12}')
-    for name, values in parts.items():
-        print(f'{name:<10}{np.median(values):>12.1f}{np.percentile(values, 90):>12.1f}')
+    pipelines = {name: build_pipeline(PipelineSettings(hand='largest', max_hands=1,
+                                                       torch_threads=args.torch_threads,
+                                                       checkpoint=name))
+                 for name in dict.fromkeys(args.checkpoint or [''])}
+    parts = {name: {part: [] for part in OBJECT_PARTS} for name in pipelines}
+    queried = {}
+    for repeat in range(args.repeats):
+        for name, pipeline in pipelines.items():
+            one, queried[name] = object_stage_parts(pipeline, args.image, 1,
+                                                    warmup=2 if repeat == 0 else 0)
+            for part, values in one.items():
+                parts[name][part] += values
+    for name, by_part in parts.items():
+        print(f"object stage of {name or 'the shipped weights'}, {args.repeats} runs, "
+              f'{queried[name]} points queried per frame, torch threads {args.torch_threads}, '
+              f'cpus: {os.cpu_count()}')
+        print(f'{"part":<10}{"median ms":>12}{"p90 ms":>12}')
+        for part, values in by_part.items():
+            print(f'{part:<10}{np.median(values):>12.1f}{np.percentile(values, 90):>12.1f}')
     return 0
 
 

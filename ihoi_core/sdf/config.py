@@ -106,6 +106,7 @@ class TrainConfig:
     seed: int = 0  # seeds torch and the numpy generator of the data sampling
     threads: int = 2  # torch intra-op threads
     init_weights: str = ''  # a new run starts from these weights ('' = from scratch)
+    teacher: str = ''  # weights whose SDF replaces the labels (distillation; '' = the labels)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 

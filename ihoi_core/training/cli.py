@@ -38,6 +38,12 @@ def register(subparsers) -> None:
     t.add_argument('--depth-absent-probability', type=float,
                    help='share of samples trained without depth, with --depth-inputs '
                    '(default AugmentConfig.depth_absent_probability)')
+    t.add_argument('--decoder-hidden', type=int,
+                   help='width of the point decoder (default DecoderConfig.hidden); a narrower '
+                   'one costs fewer multiply-adds per query point')
+    t.add_argument('--teacher', type=Path,
+                   help="distillation: these weights' SDF at the query points replaces the "
+                   "labels (e.g. the shipped model, for a narrower --decoder-hidden)")
     t.add_argument('--init-weights', type=Path,
                    help='a new run starts from these weights (e.g. the shipped ones); with '
                    '--depth-inputs the depth inputs start at zero, so it starts as that model')
@@ -53,11 +59,15 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig]:
                          learning_rate=args.lr, seed=args.seed, threads=args.threads,
                          checkpoint_every=args.checkpoint_every,
                          init_weights=str(args.init_weights or ''),
+                         teacher=str(args.teacher or ''),
                          **{'augment.articulation_sigma_rad': args.articulation_jitter,
                             'augment.depth_absent_probability': args.depth_absent_probability,
                             'augment.scale_mp_targets': args.scale_mp_targets or None})
     model_cfg = replace(ModelConfig(), conditioning=args.conditioning,
                         depth_inputs=args.depth_inputs)
+    if args.decoder_hidden is not None:
+        model_cfg = replace(model_cfg, decoder=replace(model_cfg.decoder,
+                                                       hidden=args.decoder_hidden))
     return model_cfg, cfg
 
 

@@ -1,7 +1,7 @@
 """Training losses: L1 on the clamped SDF plus the eikonal term, on one batch."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -20,6 +20,15 @@ class Batch:
     # (B, 1, S, S) the sensor's depth cropped like the image, metres, 0 = no reading (all 0
     # for a sample trained without depth); None for an RGB-only model
     depth: torch.Tensor | None = None
+
+
+def with_teacher_labels(teacher: HandObjectSDF, batch: Batch) -> Batch:
+    """The batch with the teacher network's SDF as the labels (distillation): a student learns
+    the teacher's function, conditioned on the same image and hand."""
+    with torch.no_grad():
+        features = teacher.encode(batch.image, batch.crop_K, batch.depth, batch.hand)
+        sdf = teacher.query(batch.n_points, features, batch.hand)
+    return replace(batch, sdf=sdf)
 
 
 def sdf_losses(model: HandObjectSDF, batch: Batch, clamp: float, eikonal_weight: float,

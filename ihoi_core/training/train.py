@@ -18,12 +18,13 @@ import numpy as np
 import torch
 
 from ihoi_core.progress import progress_bar
-from ihoi_core.sdf.checkpoint import FORMAT, WeightsError, read_checkpoint, save_atomic
+from ihoi_core.sdf.checkpoint import (FORMAT, WeightsError, load_model, read_checkpoint,
+                                      save_atomic)
 from ihoi_core.sdf.config import ModelConfig, TrainConfig
 from ihoi_core.sdf.network import HandObjectSDF
 from ihoi_core.training.curves import write_loss_curves
 from ihoi_core.training.dataset import CompactSample, load_compact, make_batch
-from ihoi_core.training.losses import Batch, sdf_losses
+from ihoi_core.training.losses import Batch, sdf_losses, with_teacher_labels
 
 WARMUP = 200
 
@@ -121,6 +122,13 @@ def train(data_dir: Path, out_dir: Path, model_cfg: ModelConfig = ModelConfig(),
     elif cfg.init_weights:
         start_from(model, Path(cfg.init_weights))
         log(f'starting from {cfg.init_weights}')
+    teacher = None
+    if cfg.teacher:
+        teacher, _ = load_model(Path(cfg.teacher))
+        teacher.requires_grad_(False)
+        if teacher.cfg.depth_inputs != model_cfg.depth_inputs:
+            raise WeightsError(f'the teacher {cfg.teacher} and this run differ in depth inputs')
+        log(f'labels from the teacher {cfg.teacher}')
     data_rng = np.random.default_rng(cfg.seed + 2)  # loading does not depend on the resume
     t_load = time.perf_counter()
     train_set, val_set = _load_splits(data_dir, cfg, data_rng, model_cfg.depth_inputs)
@@ -151,6 +159,8 @@ def train(data_dir: Path, out_dir: Path, model_cfg: ModelConfig = ModelConfig(),
         ids = rng.integers(len(train_set), size=cfg.batch_size)
         batch = make_batch(train_set, ids, rng, crop, crop_scale, cfg.points_per_sample,
                            cfg.augment, model_cfg.depth_inputs)
+        if teacher is not None:
+            batch = with_teacher_labels(teacher, batch)
         losses = sdf_losses(model, batch, cfg.clamp, cfg.eikonal_weight, cfg.eikonal_fraction)
         optimizer.zero_grad(set_to_none=True)
         losses['total'].backward()

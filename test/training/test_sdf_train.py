@@ -190,3 +190,39 @@ def test_eval_compares_ours_with_another_weights_file(fake_data, tmp_path):
     with pytest.raises(SystemExit, match='NAME=WEIGHTS'):
         args.func(parser.parse_args(['eval', str(fake_data), '-o', str(tmp_path / 'r2'),
                                      '--compare', str(latest)]))
+
+
+def test_decoder_hidden_flag_narrows_the_point_decoder():
+    import argparse
+
+    from ihoi_core.sdf.network import HandObjectSDF
+    from ihoi_core.training.cli import configs_from_args, register
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    model_cfg, _ = configs_from_args(parser.parse_args(['train', 'data', '-o', 'out',
+                                                        '--decoder-hidden', '64']))
+    assert model_cfg.decoder.hidden == 64
+    assert model_cfg.decoder.layers == ModelConfig().decoder.layers
+    widths = {m.out_features for m in HandObjectSDF(model_cfg).decoder.modules()
+              if isinstance(m, torch.nn.Linear)}
+    assert 64 in widths and ModelConfig().decoder.hidden not in widths
+
+
+def test_a_student_of_its_own_weights_has_nothing_to_learn(fake_data, tmp_path):
+    from ihoi_core.sdf.checkpoint import load_model
+    from ihoi_core.training.dataset import load_compact
+    from ihoi_core.training.losses import sdf_losses, with_teacher_labels
+    teacher_path = train(fake_data, tmp_path / 'teacher', SMALL, TINY, log=lambda *a: None)
+    teacher, _ = load_model(teacher_path)
+    rng = np.random.default_rng(0)
+    samples = load_compact(fake_data, None, 512, rng)
+    batch = make_batch(samples, [0, 1], rng, 64, SMALL.encoder.crop_scale, 64,
+                       AugmentConfig())
+    taught = with_teacher_labels(teacher, batch)
+    assert not torch.allclose(taught.sdf, batch.sdf)
+    assert sdf_losses(teacher, taught, 0.3, 0.0)['l1'].item() < 1e-6
+    assert sdf_losses(teacher, batch, 0.3, 0.0)['l1'].item() > 1e-3
+    messages = []
+    train(fake_data, tmp_path / 'student', SMALL, replace(TINY, teacher=str(teacher_path)),
+          log=messages.append)
+    assert any('labels from the teacher' in m for m in messages)
