@@ -127,13 +127,14 @@ def match_truth(true_keypoints: list[np.ndarray], hands: list) -> list[int | Non
 
 
 def _w_points(mesh, c_T_w: np.ndarray, rng: np.random.Generator,
-              points: int = SURFACE_POINTS) -> np.ndarray | None:
+              points: int = SURFACE_POINTS, dtype=np.float64) -> np.ndarray | None:
     """(2 points, 3) wrist-frame points on a camera-frame mesh: two independent samplings,
     whose distance is the sampling floor of the mesh-change measure."""
     if mesh is None or len(mesh.faces) == 0:
         return None
     c_points = sample_surface(mesh.c_vertices, mesh.faces, 2 * points, rng)
-    return transform_points(invert_transform(np.asarray(c_T_w, np.float64)), c_points)
+    return transform_points(invert_transform(np.asarray(c_T_w, np.float64)),
+                            c_points).astype(dtype, copy=False)
 
 
 def run_sequence(sequence, video, rng: np.random.Generator, depth: bool = False
@@ -175,14 +176,13 @@ def run_sequence(sequence, video, rng: np.random.Generator, depth: bool = False
                 raw.articulation, raw.c_T_w, hand.articulation, hand.c_T_w, hand.track_id,
                 _w_points(raw_meshes.get(id(raw)), raw.c_T_w, rng),
                 _w_points(meshes.get(id(hand)), hand.c_T_w, rng))
-            if j == 0 and sequence.grasped[k] and id(raw) in grids:
-                frame.grid, frame.depth = grids[id(raw)], depth_kw.get('depth')
             if j == 0 and sequence.grasped[k]:
-                dense = [_w_points(mesh, c_T_w, rng, CHANGE_POINTS) for mesh, c_T_w in
-                         ((raw_meshes.get(id(raw)), raw.c_T_w), (meshes.get(id(hand)),
-                                                                  hand.c_T_w))]
-                frame.raw_dense, frame.dense = (None if d is None else d.astype(np.float32)
-                                                for d in dense)
+                if id(raw) in grids:
+                    frame.grid, frame.depth = grids[id(raw)], depth_kw.get('depth')
+                frame.raw_dense = _w_points(raw_meshes.get(id(raw)), raw.c_T_w, rng,
+                                            CHANGE_POINTS, np.float32)
+                frame.dense = _w_points(meshes.get(id(hand)), hand.c_T_w, rng, CHANGE_POINTS,
+                                        np.float32)
             frames[j][k] = frame
     return frames, update_ms, skipped_ms
 

@@ -46,14 +46,22 @@ def _sphere_grid(radius_n: float, offset_n: float = 0.0) -> np.ndarray:
     return (np.linalg.norm(points, axis=-1) - radius_n + offset_n).astype(np.float32)
 
 
-def test_bias_figures_split_a_shared_offset_from_the_frame_to_frame_part():
-    rng = np.random.default_rng(1)
-    radius_n, frames = 0.5, 12
+def _centred_sphere(rng: np.random.Generator, radius_n: float, frames: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(3000, 3) surface points of a sphere (object frame, metres) and its w_T_o (frames, 4, 4):
+    at the box centre in every frame."""
     directions = rng.normal(size=(3000, 3))
     o_surface = directions / np.linalg.norm(directions, axis=1, keepdims=True) * (
         radius_n * NORM_HALF_SIZE_M)
     w_T_o = np.tile(np.eye(4), (frames, 1, 1))
-    w_T_o[:, :3, 3] = NORM_CENTER_W  # the object at the box centre, every frame
+    w_T_o[:, :3, 3] = NORM_CENTER_W
+    return o_surface, w_T_o
+
+
+def test_bias_figures_split_a_shared_offset_from_the_frame_to_frame_part():
+    rng = np.random.default_rng(1)
+    radius_n, frames = 0.5, 12
+    o_surface, w_T_o = _centred_sphere(rng, radius_n, frames)
     sequence = SimpleNamespace(o_surface=o_surface, w_T_o=w_T_o)
     bias_m, deviation_m = 0.004, 0.002
     offsets_m = bias_m + deviation_m * rng.choice([-1.0, 1.0], frames)
@@ -106,13 +114,8 @@ def test_run_sequence_feeds_each_frame_sensor_depth_and_refuses_a_sequence_witho
 
 
 def test_oracle_fusion_of_exact_grids_recovers_the_object_and_weights_what_depth_saw():
-    rng = np.random.default_rng(2)
     radius_n, frames = 0.25, 3
-    directions = rng.normal(size=(3000, 3))
-    o_surface = directions / np.linalg.norm(directions, axis=1, keepdims=True) * (
-        radius_n * NORM_HALF_SIZE_M)
-    w_T_o = np.tile(np.eye(4), (frames, 1, 1))
-    w_T_o[:, :3, 3] = NORM_CENTER_W
+    o_surface, w_T_o = _centred_sphere(np.random.default_rng(2), radius_n, frames)
     c_T_w = np.tile(np.eye(4), (frames, 1, 1))
     c_T_w[:, :3, 3] = [-0.07, 0.0, 0.5]
     intrinsics = CameraIntrinsics(300.0, 300.0, 64.0, 64.0, 128, 128)
