@@ -3,15 +3,24 @@ import os
 import signal
 import sys
 
-
-def _exit_quietly(signum, frame):
-    """Ctrl-C while the node program still imports its modules: exit 0, no traceback."""
-    raise SystemExit(0)
+_interrupts: list[int] = []  # signal numbers received; a list, so the handler takes no lock
 
 
-# The node's imports (torch, rclpy, MediaPipe) take about 1.5 s before its main() can catch a
-# Ctrl-C; only when this package is imported to run the node, so importers keep Python's
-# KeyboardInterrupt. ihoi_ros.node.main() puts the default handler back.
+def note_interrupt(signum, frame):
+    """Ctrl-C while the node starts: remembered, acted on between its steps (ihoi_ros.node.main).
+
+    Raising here instead lands at any bytecode, also inside imports that C extensions run, which
+    print and swallow the exception or leave Python to exit by SIGINT.
+    """
+    _interrupts.append(signum)
+
+
+def interrupt_requested() -> bool:
+    return bool(_interrupts)
+
+
+# The node's imports (torch, rclpy, MediaPipe) take about 1.5 s before its main() runs; only when
+# this package is imported to run the node, so importers keep Python's KeyboardInterrupt.
 def _runs_the_node() -> bool:
     """Whether this process is `ihoi_node` or `python [...] -m ihoi_ros.node`."""
     argv = getattr(sys, 'orig_argv', [])
@@ -20,4 +29,4 @@ def _runs_the_node() -> bool:
 
 
 if _runs_the_node():
-    signal.signal(signal.SIGINT, _exit_quietly)
+    signal.signal(signal.SIGINT, note_interrupt)

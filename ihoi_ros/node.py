@@ -30,6 +30,7 @@ from ihoi_core.overlay import draw_overlay
 from ihoi_core.settings import build_pipeline
 from ihoi_core.types import CameraIntrinsics, InputError
 from ihoi_core.video import VideoPipeline
+from ihoi_ros import interrupt_requested, note_interrupt
 from ihoi_ros.bag_play import message_class
 from ihoi_ros.compressed_image import compressed_image_to_rgb
 from ihoi_ros.depth_pairing import DepthPairer
@@ -319,29 +320,33 @@ def start_pipeline(settings: NodeSettings):
 def main(args=None) -> int:
     """Run the node until Ctrl-C or an external shutdown (exit code 0), 1 when it cannot start.
 
-    A Ctrl-C at any moment exits without a traceback: during the imports (see
-    ihoi_ros/__init__.py), rclpy.init, the node's construction, spin, or the shutdown, which a
-    second Ctrl-C does not cut short (the worker is joined within SHUTDOWN_TIMEOUT_S).
+    A Ctrl-C at any moment exits without a traceback. Before spin it is only noted (see
+    ihoi_ros/__init__.py) and checked between the start's steps; rclpy's own handler, installed
+    by rclpy.init, also shuts the context down, which ends spin. The shutdown is not cut short by
+    a second Ctrl-C (the worker is joined within SHUTDOWN_TIMEOUT_S).
     """
+    signal.signal(signal.SIGINT, note_interrupt)
+    if interrupt_requested():
+        return 0
     executor = node = None
     try:
-        signal.signal(signal.SIGINT, signal.default_int_handler)  # KeyboardInterrupt from here
         rclpy.init(args=args)
         # The executor exists before the node says it is listening: a Ctrl-C while rclpy.spin()
         # would still be building one left a traceback from the half-built executor.
         executor = SingleThreadedExecutor()
         node = IhoiNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        if not interrupt_requested():
+            executor.add_node(node)
+            executor.spin()
+    except ExternalShutdownException:
         pass
     except StartupError as error:
-        if not rclpy.ok():  # a Ctrl-C shut the context down while the node was starting
+        if interrupt_requested() or not rclpy.ok():
             return 0
         rclpy.logging.get_logger('ihoi_node').error(str(error))
         return 1
-    except Exception:  # noqa: BLE001 (rclpy's errors once a Ctrl-C invalidated the context)
-        if rclpy.ok():
+    except Exception:  # noqa: BLE001 (rclpy's errors once a Ctrl-C shut the context down)
+        if rclpy.ok() and not interrupt_requested():
             raise
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
