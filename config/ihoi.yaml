@@ -64,6 +64,9 @@ ihoi_node:
     smoothing_beta: 0.2
     # Fuse each track's object over a steady grasp; SDF average in the wrist frame
     fuse_object: true
+    # Publish each frame after its hands, with its track's latest object; the object stage runs
+    # beside, a new track's first frame waits for its own. Needs tracks
+    object_async: false
     # Publish ~/debug_image; drawn only while something subscribes (dynamic)
     publish_debug_image: true
     # Budget of a second MediaPipe pass on tiles, milliseconds; runs when no hand or only a small

@@ -217,15 +217,20 @@ def interleaved_table(reports: dict[str, BenchReport], busy: int) -> str:
     return '\n'.join(lines)
 
 
-def _stream_block(pipeline, image, seconds: float, rate_hz: float, overlapped: bool
-                  ) -> tuple[list[float], int]:
-    """A camera at rate_hz for `seconds` (latest frame wins); end-to-end latencies (ms, arrival
-    to the frame's object) and the frames processed."""
+STREAM_MODES = ('sequential', 'overlapped', 'video', 'async')
+
+
+def _stream_block(pipeline, image, seconds: float, rate_hz: float, mode: str
+                  ) -> tuple[list[float], list[float]]:
+    """A camera at rate_hz for `seconds` (latest frame wins), run in `mode` (STREAM_MODES):
+    end-to-end latencies (ms, arrival to the frame's object) and, in 'async', the age of each
+    frame's object shape (ms)."""
     import threading
     import time
 
     from ihoi_core.overlap import HandOff, Overlapped
-    inbox, stop, latencies = HandOff(), threading.Event(), []
+    from ihoi_core.video import VideoConfig, VideoPipeline
+    inbox, stop, latencies, ages = HandOff(), threading.Event(), [], []
 
     def feed():
         next_s = time.perf_counter()
@@ -242,35 +247,52 @@ def _stream_block(pipeline, image, seconds: float, rate_hz: float, overlapped: b
     def first(arrived_s):
         return pipeline.hands(image), arrived_s
 
-    run = Overlapped(first, second) if overlapped else (lambda t: second(first(t)))
+    video, object_model = None, pipeline.object_model
+    if mode in ('video', 'async'):  # the fusion records grids in place of the object model
+        video = VideoPipeline(pipeline, VideoConfig(object_async=mode == 'async'))
+
+    def through_video(arrived_s):
+        result = video(image, None, arrived_s)
+        latencies.append((time.perf_counter() - arrived_s) * 1e3)
+        if 'object_age' in result.timings_ms:
+            ages.append(result.timings_ms['object_age'])
+
+    run = {'sequential': lambda t: second(first(t)), 'overlapped': Overlapped(first, second),
+           'video': through_video, 'async': through_video}[mode]
     feeder = threading.Thread(target=feed, daemon=True)
     feeder.start()
     end_s = time.perf_counter() + seconds
     while time.perf_counter() < end_s:
         run(inbox.take())
     stop.set()
-    if overlapped:
-        run.close()
+    for closable in (run if mode == 'overlapped' else None, video):
+        if closable is not None:
+            closable.close()
+    pipeline.object_model = object_model
     feeder.join()
-    return latencies, len(latencies)
+    return latencies, ages
 
 
 def run_stream(pipeline, image_path: str = '', seconds: float = 5.0, blocks: int = 4,
-               rate_hz: float = 30.0) -> dict[str, dict[str, float]]:
-    """Sequential against overlapped (overlap.py) on a rate_hz stream of one image, in
-    alternating blocks of `seconds`: {mode: {'hz', 'median_ms', 'p90_ms', 'frames'}}."""
+               rate_hz: float = 30.0, modes: tuple[str, ...] = STREAM_MODES
+               ) -> dict[str, dict[str, float]]:
+    """The modes (STREAM_MODES) on a rate_hz stream of one image, in alternating blocks of
+    `seconds`: {mode: {'hz', 'median_ms', 'p90_ms', 'frames', 'object_age_ms'}}."""
     image = read_image_rgb(str(Path(image_path) if image_path else SAMPLE_IMAGE))
-    _stream_block(pipeline, image, 1.0, rate_hz, True)  # warm-up of both threads
-    figures = {'sequential': ([], 0), 'overlapped': ([], 0)}
+    for mode in modes:
+        _stream_block(pipeline, image, 1.0, rate_hz, mode)  # warm-up, threads included
+    latencies, ages = {mode: [] for mode in modes}, {mode: [] for mode in modes}
     for block in range(blocks):
-        for mode in (('sequential', 'overlapped') if block % 2 == 0 else
-                     ('overlapped', 'sequential')):
-            latencies, frames = _stream_block(pipeline, image, seconds, rate_hz,
-                                              mode == 'overlapped')
-            figures[mode] = (figures[mode][0] + latencies, figures[mode][1] + frames)
-    return {mode: {'hz': frames / (seconds * blocks), 'median_ms': float(np.median(lat)),
-                   'p90_ms': float(np.percentile(lat, 90)), 'frames': frames}
-            for mode, (lat, frames) in figures.items()}
+        for mode in (modes if block % 2 == 0 else modes[::-1]):
+            lat, age = _stream_block(pipeline, image, seconds, rate_hz, mode)
+            latencies[mode] += lat
+            ages[mode] += age
+    return {mode: {'hz': len(latencies[mode]) / (seconds * blocks),
+                   'median_ms': float(np.median(latencies[mode])),
+                   'p90_ms': float(np.percentile(latencies[mode], 90)),
+                   'frames': len(latencies[mode]),
+                   'object_age_ms': float(np.median(ages[mode])) if ages[mode] else float('nan')}
+            for mode in modes}
 
 
 # The object stage in parts, and the floor of its point queries: `python -m ihoi_core.bench`.

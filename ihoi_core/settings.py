@@ -40,6 +40,10 @@ class PipelineSettings:
     # Fuse each track's object over a steady grasp: as accurate as per frame, a third of the
     # flicker, cheaper per frame (docs/video.md).
     fuse_object: bool = True
+    # The object stage on a thread of its own (video.py; needs tracks): each frame is answered
+    # after its hands, with its track's latest object, at a lower camera-frame F@5
+    # (docs/realtime.md). Offline tools always run every frame's object in order.
+    object_async: bool = False
 
     def pipeline_config(self):
         """The PipelineConfig these settings give (ValueError for a bad hand or hand length)."""
@@ -62,6 +66,7 @@ class PipelineSettings:
         from ihoi_core.video import VideoConfig
         return VideoConfig(
             tracks=self.tracks, fusion=FusionConfig(enabled=self.fuse_object),
+            object_async=self.object_async,
             smoothing=SmoothingConfig(enabled=self.smoothing,
                                       min_cutoff_hz=self.smoothing_min_cutoff_hz,
                                       beta=self.smoothing_beta))

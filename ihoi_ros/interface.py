@@ -182,6 +182,9 @@ class NodeSettings:
     fuse_object: bool = parameter(
         _PIPELINE.fuse_object, "Fuse each track's object over a steady grasp; SDF average in "
         'the wrist frame')
+    object_async: bool = parameter(
+        _PIPELINE.object_async, "Publish each frame after its hands, with its track's latest object; the object "
+        "stage runs beside, a new track's first frame waits for its own. Needs tracks")
     publish_debug_image: bool = parameter(
         True, 'Publish ~/debug_image; drawn only while something subscribes', read_only=False)
     hand_search_budget_ms: float = parameter(

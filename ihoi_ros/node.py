@@ -297,6 +297,8 @@ class IhoiNode(Node):
         self._closing = True
         self._queue.close(drop_waiting=True)
         self._worker.join(timeout=SHUTDOWN_TIMEOUT_S)
+        if self.video is not None:
+            self.video.close(SHUTDOWN_TIMEOUT_S)  # object_async's thread, after its frame
         if self._worker.is_alive():
             self.get_logger().warning(
                 f'worker still busy after {SHUTDOWN_TIMEOUT_S} s; leaving it (daemon thread)')

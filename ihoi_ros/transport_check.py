@@ -4,6 +4,8 @@
     python -m ihoi_ros.transport_check --sizes 1280x720 --publishers best_effort --frames 20
     python -m ihoi_ros.transport_check --transports compressed     # jpeg CompressedImages
     python -m ihoi_ros.transport_check --profile off --node-profile config/fastdds_udp_input.xml
+    python -m ihoi_ros.transport_check --sizes 640x480 --publishers best_effort --profile off \
+        --rate 30 --frames 300 --node-param checkpoint:=ihoi_core/weights/ihoi_sdf.pt  # e2e
 
 Starts `python -m ihoi_ros.node` (hands only, no debug image, /diagnostics every 0.5 s) in one
 process and, per case, a publisher of rgb8 Images (or jpeg CompressedImages) in another, with or
@@ -12,13 +14,17 @@ environment. The node's process gets that profile too unless --node-profile says
 launch file's default). A case takes about 8 s (50 frames at 10 Hz). Per case it
 prints the frames sent and, from the node's /diagnostics totals, the frames the node received,
 processed and dropped from its latest-frame queue, the frames lost unseen (sent - received) and
-the message-lost events the node's subscription reported.
+the message-lost events the node's subscription reported, and the end-to-end latency of the
+frames the node answered: from publishing the image to receiving the frame's ~/object_mesh
+Marker, in the publisher's process. `--node-param` runs the object stage (`checkpoint:=` a
+weights file) or changes any other node parameter.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import struct
 import subprocess
 import sys
 import tempfile
@@ -70,6 +76,9 @@ class Outcome:
     dropped: int  # replaced in the node's latest-frame queue before the worker took them
     lost_events: int  # the subscription's message-lost events (total_count_change summed)
     error: str = ''
+    answered: int = 0  # frames whose ~/object_mesh came back to the publisher
+    latency_ms_median: float = float('nan')  # image published -> its ~/object_mesh received
+    latency_ms_p90: float = float('nan')
 
     @property
     def lost_unseen(self) -> int:
@@ -81,17 +90,19 @@ class Outcome:
         return (self.processed + self.dropped) / self.sent if self.sent else 0.0
 
 
-def node_command(node: str, transport: str = 'raw', topic: str = TOPIC) -> list[str]:
-    """`python -m ihoi_ros.node` with hands only, one hand, no debug image, fast diagnostics."""
+def node_command(node: str, transport: str = 'raw', topic: str = TOPIC,
+                 node_params: dict[str, str] | None = None) -> list[str]:
+    """`python -m ihoi_ros.node` with hands only, one hand, no debug image, fast diagnostics;
+    `node_params` override or add parameters."""
     params = {'checkpoint': 'none', 'image_topic': topic, 'camera_info_topic': 'none',
               'max_hands': '1', 'publish_debug_image': 'false', 'diagnostics_period_s': '0.5',
-              'qos': node, 'image_transport': transport}
+              'qos': node, 'image_transport': transport, **(node_params or {})}
     return [sys.executable, '-m', 'ihoi_ros.node', '--ros-args', '-r', f'__node:={NODE_NAME}',
             *[arg for name, value in params.items() for arg in ('-p', f'{name}:={value}')]]
 
 
 def run_cases(cases: list[Case], node_profile: Path | None = None, domain_id: int | None = None,
-              log=None) -> list[Outcome]:
+              log=None, node_params: dict[str, str] | None = None) -> list[Outcome]:
     """Each case against one node process per subscription reliability, in order.
 
     `node_profile`: the Fast DDS profile file of the node's process (None: Fast DDS defaults).
@@ -103,20 +114,21 @@ def run_cases(cases: list[Case], node_profile: Path | None = None, domain_id: in
             todo = [case for case in cases if (case.node, case.transport) == (node, transport)]
             if todo:
                 for case, outcome in zip(todo, _run_node_cases(todo, node_profile, domain_id,
-                                                              log)):
+                                                              log, node_params)):
                     outcomes[case] = outcome
     return [outcomes[case] for case in cases]
 
 
 def _run_node_cases(cases: list[Case], node_profile: Path | None, domain_id: int,
-                    log) -> list[Outcome]:
+                    log, node_params: dict[str, str] | None = None) -> list[Outcome]:
     """`cases` (all with one node QoS and transport) against one node process."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     env.pop(PROFILE_ENV, None)
     if node_profile is not None:
         env[PROFILE_ENV] = str(node_profile)
     with tempfile.TemporaryFile('w+') as node_log:
-        process = subprocess.Popen(node_command(cases[0].node, cases[0].transport), env=env,
+        process = subprocess.Popen(node_command(cases[0].node, cases[0].transport,
+                                                node_params=node_params), env=env,
                                    stdout=node_log,
                                    stderr=subprocess.STDOUT)
         try:
@@ -162,12 +174,14 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
     Returns Outcome's fields but `case`: the node's counters are the change of its /diagnostics
     totals from before the first frame to when they stop changing after the last.
     """
+    import numpy as np
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.duration import Duration
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CompressedImage, Image
+    from visualization_msgs.msg import Marker
 
     from ihoi_ros.compressed_image import rgb_to_compressed_fields
     from ihoi_ros.image_conversion import rgb_to_image_fields
@@ -191,8 +205,17 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
 
     reliability = (ReliabilityPolicy.RELIABLE if case.publisher == 'reliable' else
                    ReliabilityPolicy.BEST_EFFORT)
+    sent_s, answered_s = {}, {}  # by frame index (the stamp's nanosec)
+
+    def on_object_mesh(raw: bytes) -> None:  # the CDR header's stamp: no Python copy of the mesh
+        sec, index = struct.unpack_from('<iI', raw, 4)
+        if sec == 1 and index in sent_s:
+            answered_s.setdefault(index, time.perf_counter())
+
     try:
         node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+        node.create_subscription(Marker, f'/{node_name}/object_mesh', on_object_mesh,
+                                 QoSProfile(depth=50), raw=True)
         frame_rgb = camera_frame(case.width, case.height)
         if case.transport == 'compressed':
             topic, message = f'{TOPIC}/compressed', CompressedImage(
@@ -215,15 +238,19 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
         for index in range(case.frames):
             spin_for(max(0.0, start_s + index / case.rate_hz - time.monotonic()))
             message.header.stamp.sec, message.header.stamp.nanosec = 1, index
+            sent_s[index] = time.perf_counter()
             publisher.publish(message)
         if case.publisher == 'reliable':
             publisher.wait_for_all_acked(Duration(seconds=settle_timeout_s))
         last_s = time.monotonic()
         after = _settled(totals, last_s, spin_for, settle_timeout_s)
         counts = {c: after[c] - before[c] for c in _COUNTERS}
+        latencies = [(answered_s[i] - sent_s[i]) * 1e3 for i in answered_s]
         return {'sent': case.frames, 'received': counts['received'],
                 'processed': counts['processed'], 'dropped': counts['dropped'],
-                'lost_events': counts['lost']}
+                'lost_events': counts['lost'], 'answered': len(latencies),
+                **({'latency_ms_median': float(np.median(latencies)),
+                    'latency_ms_p90': float(np.percentile(latencies, 90))} if latencies else {})}
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -261,7 +288,7 @@ def camera_frame(width: int, height: int):
 HEADER = (f'{"size":>9} {"images":<10} {"publisher":<11} {"node sub":<11} {"profile":<7} '
           f'{"sent":>4} '
           f'{"received":>8} {"processed":>9} {"dropped":>7} {"lost unseen":>11} '
-          f'{"lost events":>11}')
+          f'{"lost events":>11} {"e2e ms p50/p90":>14}')
 
 
 def format_row(outcome: Outcome) -> str:
@@ -273,7 +300,8 @@ def format_row(outcome: Outcome) -> str:
             f'{case.node:<11} '
             f'{"on" if case.profile else "off":<7} {outcome.sent:>4} {outcome.received:>8} '
             f'{outcome.processed:>9} {outcome.dropped:>7} {outcome.lost_unseen:>11} '
-            f'{outcome.lost_events:>11}')
+            f'{outcome.lost_events:>11} '
+            f'{f"{outcome.latency_ms_median:.0f}/{outcome.latency_ms_p90:.0f}":>14}')
 
 
 def all_cases(sizes: list[tuple[int, int]], publishers: list[str], profiles: list[bool],
@@ -308,6 +336,9 @@ def main(argv: list[str] | None = None) -> int:
                              "launch file's default), 'none' or a path")
     parser.add_argument('--frames', type=int, default=50)
     parser.add_argument('--rate', type=float, default=10.0, help='Hz')
+    parser.add_argument('--node-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help="a node parameter, e.g. 'checkpoint:=ihoi_core/weights/ihoi_sdf.pt' "
+                             '(the object stage); repeatable')
     parser.add_argument('--json', default='', help='also write the outcomes to this file')
     parser.add_argument('--publish', default='', help=argparse.SUPPRESS)  # one case's publisher
     parser.add_argument('--node-name', default='', help=argparse.SUPPRESS)  # ... of this node
@@ -321,12 +352,15 @@ def main(argv: list[str] | None = None) -> int:
                       args.rate)
     node_profile = {'large_data': large_data_profile(), 'none': None}.get(
         args.node_profile, Path(args.node_profile))
+    if any(':=' not in item for item in args.node_param):
+        parser.error('--node-param takes NAME:=VALUE')
+    node_params = dict(item.split(':=', 1) for item in args.node_param)
     print(f'{len(cases)} cases, {args.frames} frames each at {args.rate:g} Hz; node profile: '
           f'{node_profile}')
     print(HEADER)
     try:
         outcomes = run_cases(cases, node_profile=node_profile,
-                             log=lambda line: print(line, flush=True))
+                             log=lambda line: print(line, flush=True), node_params=node_params)
     except (RuntimeError, subprocess.TimeoutExpired) as error:
         print(f'transport_check: error: {error}', file=sys.stderr)
         return 1

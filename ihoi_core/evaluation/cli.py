@@ -76,6 +76,8 @@ def register(subparsers) -> None:
     v.add_argument('--min-cutoff-hz', type=float, default=None, help='One Euro min cutoff')
     v.add_argument('--beta', type=float, default=None, help='One Euro beta')
     v.add_argument('--no-fusion', action='store_true', help='per-frame objects only')
+    v.add_argument('--mesh-every', type=int, default=None,
+                   help='mesh the fused grid every N frames (object_async meshes every run: 1)')
     v.set_defaults(func=_eval_video)
     from ihoi_core.evaluation.rgbd import register as register_rgbd
     register_rgbd(subparsers)
@@ -232,12 +234,16 @@ def _eval_video(args) -> int:
         settings = replace(settings, smoothing_beta=args.beta)
     checkpoint = args.checkpoint if args.checkpoint is not None else \
         ('rgbd' if args.depth else '')
-    report = evaluate_sequences(args.sequences, settings.video_config(), checkpoint,
-                                depth=args.depth)
+    video_config = settings.video_config()
+    if args.mesh_every is not None:
+        video_config = replace(video_config,
+                               fusion=replace(video_config.fusion, mesh_every=args.mesh_every))
+    report = evaluate_sequences(args.sequences, video_config, checkpoint, depth=args.depth)
     report['settings'] = {'smoothing_min_cutoff_hz': settings.smoothing_min_cutoff_hz,
                           'smoothing_beta': settings.smoothing_beta,
                           'fuse_object': settings.fuse_object, 'depth': args.depth,
-                          'checkpoint': checkpoint}
+                          'checkpoint': checkpoint,
+                          'mesh_every': video_config.fusion.mesh_every}
     print(format_report(report))
     if args.out:
         write_report(report, args.out)

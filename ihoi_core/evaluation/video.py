@@ -15,6 +15,9 @@ fitted hand by its 2D keypoints) it reports:
   image counts);
 - object ('grasp' and 'turn' sequences, steady part): F@5 in the wrist frame per frame (raw)
   and fused, and the mesh's frame-to-frame change (Chamfer between consecutive meshes, mm);
+- the object an asynchronous object stage would publish (VideoConfig.object_async): the fused
+  mesh of AGES_FRAMES frames before, moved with this frame's hand; its camera-frame F@5 against
+  the frame's own on the same frames;
 - the extra time per frame of VideoPipeline.update.
 With `depth`, each frame's exact depth goes through the RGB-D sensor model (data/depth_sensor.py,
 fresh noise per frame) and into the pipeline with the image: the hands are placed by depth and
@@ -43,6 +46,7 @@ SURFACE_POINTS = 20000  # per sampling of a mesh, for the F-scores
 CHANGE_POINTS = 100_000
 ORACLE_RESOLUTION = 64  # points per side of the oracle fusion's grid around the object
 OBSERVED_WEIGHT = 10.0  # in the oracle fusion, a grid point the depth saw counts this many frames
+AGES_FRAMES = (2, 4, 6)  # object_async's shape ages measured (ihoi bench --stream-hz: ~4 at 30 Hz)
 
 
 @dataclass
@@ -256,7 +260,10 @@ def object_figures(sequence, frames: list) -> dict:
                                          + chamfer_mm(before[:n], before[n:])))
         previous = frame
     mean = (lambda v: float(np.mean(v)) if v else float('nan'))
+    aged = {f'f5_camera_aged_{age}': aged_f5_ratio(sequence, frames, steady, age)
+            for age in AGES_FRAMES}
     return {'steady_frames': len(steady), 'f5_per_frame': mean(raw_f), 'f5_fused': mean(fused_f),
+            **aged,
             'f5_fused_last': fused_f[-1] if fused_f else float('nan'),
             'f5_camera_per_frame': mean(raw_c), 'f5_camera_fused': mean(fused_c),
             'f5_best_frame': max(raw_f) if raw_f else float('nan'),
@@ -265,6 +272,24 @@ def object_figures(sequence, frames: list) -> dict:
             'mesh_change_per_frame_mm': mean(raw_change), 'mesh_change_fused_mm':
             mean(fused_change), 'mesh_change_floor_per_frame_mm': mean(raw_floor),
             'mesh_change_floor_fused_mm': mean(fused_floor)}
+
+
+def aged_f5_ratio(sequence, frames: list, steady: list[int], age: int) -> float:
+    """Camera-frame F@5 of the fused object `age` frames old, moved with each steady frame's
+    hand (the wrist-frame shape of frame k - age at frame k's pose), over that of the frame's
+    own fused object, on the frames where both exist."""
+    aged, now = [], []
+    for k in steady:
+        old = frames[k - age] if k >= age else None
+        if old is None or old.mesh is None or frames[k].mesh is None:
+            continue
+        c_T_w = np.asarray(frames[k].c_T_w, np.float64)
+        c_truth = transform_points(sequence.hands[0].c_T_w[k],
+                                   transform_points(sequence.w_T_o[k], sequence.o_surface))
+        for w_points, scores in ((old.mesh, aged), (frames[k].mesh, now)):
+            c_points = transform_points(c_T_w, w_points[:SURFACE_POINTS])
+            scores.append(point_metrics(c_points, c_truth)['f5'])
+    return float(np.mean(aged) / np.mean(now)) if now and np.mean(now) > 0 else float('nan')
 
 
 def chamfer_mm(a_points: np.ndarray, b_points: np.ndarray) -> float:
@@ -426,6 +451,9 @@ def summary(sequences: list[dict]) -> dict:
         out['f5_camera_ratio_oracle_fusion'] = float(np.nanmean(
             [o['f5_oracle_fusion'] / o['f5_camera_per_frame'] for o in objects
              if o['f5_camera_per_frame'] > 0]))
+        for age in AGES_FRAMES:
+            out[f'f5_camera_aged_{age}'] = float(np.nanmean(
+                [o.get(f'f5_camera_aged_{age}', np.nan) for o in objects]))
         out['f5_ratio_mean_field'] = float(np.nanmean(
             [o.get('f5_mean_field', np.nan) / o['f5_per_frame'] for o in objects
              if o['f5_per_frame'] > 0]))
@@ -506,6 +534,9 @@ def format_report(report: dict) -> str:
                      f"{m['sdf_deviation_rms_mm']:.1f} mm (of {m['sdf_error_rms_mm']:.1f}); "
                      f"within 5 mm {m['within_5mm_per_frame']:.2f} per frame, "
                      f"{m['within_5mm_mean_field']:.2f} for the mean field")
+        aged = ', '.join(f"{age} frames {m[f'f5_camera_aged_{age}']:.3f}x" for age in AGES_FRAMES)
+        lines.append(f'object_async: camera-frame F@5 of the fused object moved with the hand '
+                     f'from {aged} (against its own frame)')
     return '\n'.join(lines)
 
 

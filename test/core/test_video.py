@@ -1,7 +1,10 @@
 """VideoPipeline on a real Pipeline with a scripted detector and a noisy sphere object model."""
+import threading
+import time
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from scipy.spatial import cKDTree
 
 from ihoi_core.fusion import FusionConfig
@@ -13,6 +16,7 @@ from ihoi_core.sdf.network import HandObjectSDF
 from ihoi_core.sdf.meshing import grid_axis
 from ihoi_core.sdf.object_model import SDFObjectModel, grid_mesh
 from ihoi_core.smoothing import SmoothingConfig
+from ihoi_core.types import CameraIntrinsics, PipelineResult
 from ihoi_core.video import FUSION_PENDING, VideoConfig, VideoPipeline
 
 IMAGE = np.zeros((480, 640, 3), np.uint8)
@@ -220,3 +224,92 @@ def test_the_smoothed_hand_still_says_that_the_depth_placed_it():
     for k in range(3):
         assert [h.depth_used for h in plain.pipeline(IMAGE, None, depth=depth).hands] == [True]
         assert [h.depth_used for h in smooth(IMAGE, None, k / 30.0, depth=depth).hands] == [True]
+
+
+class _GatedSphere(_NoisySphere):
+    """The noisy sphere, each object stage waiting for a permit from the test."""
+
+    def __init__(self, rng, failing=False):
+        super().__init__(rng)
+        self.permits = threading.Semaphore(1)  # the first frame's object may run
+        self.failing = failing
+
+    def reconstruct_with_field(self, image_rgb, intrinsics, hand, previous=None):
+        assert self.permits.acquire(timeout=10.0)
+        if self.failing:
+            raise RuntimeError('out of memory')
+        return super().reconstruct_with_field(image_rgb, intrinsics, hand, previous)
+
+
+def _wait_until(condition, timeout_s=10.0):
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert condition()
+
+
+def _w_vertices(item):
+    w_T_c = np.linalg.inv(item.hand.c_T_w)
+    return item.mesh.c_vertices @ w_T_c[:3, :3].T + w_T_c[:3, 3]
+
+
+def test_async_objects_come_from_the_object_thread_moved_with_the_newest_hand():
+    rng = np.random.default_rng(10)
+    frames = [[_detection('right', 0.01 * k, rng)] for k in range(3)]
+    model = _GatedSphere(rng)
+    config = VideoConfig(smoothing=SmoothingConfig(enabled=False),
+                         fusion=FusionConfig(enabled=False), object_async=True)
+    video = _video(frames, config, model)
+    first = video(IMAGE, None, 0.0)  # a new track: waits for its own object
+    assert first.objects[0].status == 'ok' and 'object_wait' in first.timings_ms
+    second = video(IMAGE, None, 0.1)  # its object is held back: the first's, moved
+    assert 'object_wait' not in second.timings_ms
+    assert second.timings_ms['object_age'] == pytest.approx(100.0)
+    np.testing.assert_allclose(_w_vertices(second.objects[0]), _w_vertices(first.objects[0]),
+                               atol=1e-5)
+    shift = second.objects[0].mesh.c_vertices - first.objects[0].mesh.c_vertices
+    np.testing.assert_allclose(shift, np.broadcast_to(
+        second.hands[0].c_T_w[:3, 3] - first.hands[0].c_T_w[:3, 3], shift.shape), atol=1e-5)
+    model.permits.release()
+    _wait_until(lambda: video.states[0].mesh_stamp_s == 0.1)
+    third = video(IMAGE, None, 0.2)
+    assert third.timings_ms['object_age'] == pytest.approx(100.0)
+    assert 'object_async' in third.timings_ms and len(model.grids) == 2
+    model.permits.release()
+    assert video.close()
+
+
+def test_async_fusion_adds_each_object_the_thread_ran():
+    rng = np.random.default_rng(11)
+    frames = [[_detection('right', 0.0, rng)] for _ in range(4)]
+    model = _GatedSphere(rng)
+    video = _video(frames, VideoConfig(fusion=FusionConfig(enabled=True), object_async=True),
+                   model)
+    for k in range(4):
+        result = video(IMAGE, None, k / 30.0)
+        assert result.objects[0].mesh is not None
+        model.permits.release()
+        _wait_until(lambda: video.states[0].mesh_stamp_s == k / 30.0)
+    assert video.states[0].fused.frames == 4
+    assert video.close()
+
+
+def test_async_a_failing_object_stage_is_reported_and_the_hands_keep_coming():
+    rng = np.random.default_rng(12)
+    frames = [[_detection('right', 0.0, rng)] for _ in range(2)]
+    model = _GatedSphere(rng, failing=True)
+    video = _video(frames, VideoConfig(fusion=FusionConfig(enabled=False), object_async=True),
+                   model)
+    first = video(IMAGE, None, 0.0)
+    assert first.objects[0].mesh is None and first.objects[0].status == 'object stage failed'
+    second = video(IMAGE, None, 0.033)
+    assert second.hands and any('out of memory' in p for p in second.problems)
+    model.permits.release()
+    assert video.close()
+
+
+def test_async_is_off_for_a_stand_in_pipeline():
+    def stand_in(image_rgb, intrinsics):
+        return PipelineResult(CameraIntrinsics.default_for(640, 480))
+    video = VideoPipeline(stand_in, VideoConfig(object_async=True))
+    assert video(IMAGE, None, 0.0).hands == [] and video.close()

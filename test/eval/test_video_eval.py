@@ -133,3 +133,24 @@ def test_oracle_fusion_of_exact_grids_recovers_the_object_and_weights_what_depth
     seen = np.full((128, 128), 0.5 + NORM_CENTER_W[2], np.float32)
     weighted = [(0, frame(0.1)), (1, frame(0.1)), (2, frame(0.0, seen))]
     assert oracle_fusion_f5(sequence, weighted) > oracle_fusion_f5(sequence, shrunk) + 0.2
+
+
+def test_an_older_shape_moved_with_the_hand_scores_as_its_own_frame_when_the_object_is_steady():
+    from ihoi_core.evaluation.video import aged_f5_ratio
+    rng = np.random.default_rng(3)
+    o_surface, w_T_o = _centred_sphere(rng, 0.5, 8)
+    w_truth = o_surface + NORM_CENTER_W
+    c_T_w = np.tile(np.eye(4), (8, 1, 1))
+    c_T_w[:, :3, 3] = np.stack([np.linspace(0.0, 0.1, 8), np.zeros(8), np.full(8, 0.5)], 1)
+
+    def frame(k, w_points):
+        return _Frame(np.zeros(45), c_T_w[k], np.zeros(45), c_T_w[k], 0, w_points, w_points)
+    sequence = SimpleNamespace(o_surface=o_surface, w_T_o=w_T_o,
+                               hands=[SimpleNamespace(c_T_w=c_T_w)])
+    steady = list(range(8))
+    exact = [frame(k, w_truth) for k in range(8)]
+    assert aged_f5_ratio(sequence, exact, steady, 2) == pytest.approx(1.0)
+    # The first two frames' shapes were twice the size: aged by 4, frames 4-5 show them.
+    grown = [frame(k, 2.0 * o_surface + NORM_CENTER_W if k < 2 else w_truth) for k in range(8)]
+    assert aged_f5_ratio(sequence, grown, steady, 4) == pytest.approx(0.5)  # 2 of 4 score 0
+    assert np.isnan(aged_f5_ratio(sequence, exact, steady, 8))  # no frame that old

@@ -42,6 +42,8 @@ def test_a_best_effort_720p_publisher_with_the_profile_reaches_the_node(outcomes
     assert not outcome.error, outcome.error
     assert outcome.accounted >= 0.9, outcome  # processed or dropped by the node's queue
     assert outcome.received == outcome.processed + outcome.dropped
+    # every processed frame's ~/object_mesh came back and was timed
+    assert outcome.answered == outcome.processed and 0 < outcome.latency_ms_median < 10_000
 
 
 def test_a_best_effort_720p_jpeg_stream_reaches_the_node_without_the_profile(outcomes):
