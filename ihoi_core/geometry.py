@@ -52,8 +52,20 @@ def matrix_to_axis_angle_np(rot: np.ndarray) -> np.ndarray:
 
 
 def axis_angle_to_matrix_np(axis_angle: np.ndarray) -> np.ndarray:
-    """Numpy Rodrigues: (..., 3) -> (..., 3, 3)."""
-    return axis_angle_to_matrix(torch.as_tensor(np.asarray(axis_angle, np.float64))).numpy()
+    """Numpy Rodrigues: (..., 3) -> (..., 3, 3) float64, axis_angle_to_matrix's formula (the
+    per-frame fit calls it per joint, where torch's per-call cost would dominate)."""
+    axis_angle = np.asarray(axis_angle, np.float64)
+    theta2 = (axis_angle * axis_angle).sum(-1)[..., None, None]
+    theta = np.sqrt(np.maximum(theta2, 1e-12))
+    small = theta2 < 1e-8
+    sin_term = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
+    cos_term = np.where(small, 0.5 - theta2 / 24.0,
+                        (1.0 - np.cos(theta)) / np.maximum(theta2, 1e-12))
+    x, y, z = axis_angle[..., 0], axis_angle[..., 1], axis_angle[..., 2]
+    skew = np.zeros(axis_angle.shape[:-1] + (3, 3))
+    skew[..., 0, 1], skew[..., 0, 2], skew[..., 1, 2] = -z, y, -x
+    skew[..., 1, 0], skew[..., 2, 0], skew[..., 2, 1] = z, -y, x
+    return np.eye(3) + sin_term * skew + cos_term * (skew @ skew)
 
 
 def rot_x(a: float) -> np.ndarray:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ihoi_core.geometry import axis_angle_to_matrix, rot_x, rot_y, rot_z
+from ihoi_core.geometry import axis_angle_to_matrix, axis_angle_to_matrix_np, rot_x, rot_y, rot_z
 
 FINGERS = ('index', 'middle', 'pinky', 'ring', 'thumb')  # MANO order of the 15 joints
 JOINT_NAMES = ('wrist',
@@ -182,8 +182,29 @@ def forward_kinematics(articulation: torch.Tensor, scale: torch.Tensor | float =
     return w_T_j, w_keypoints
 
 
+@functools.lru_cache(maxsize=None)
+def _rest_skeleton_np() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    arrays = _rest_skeleton()
+    for array in arrays:
+        array.setflags(write=False)
+    return arrays
+
+
 def forward_kinematics_np(articulation: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Numpy convenience wrapper: (15, 3) -> w_T_j (16, 4, 4), w_keypoints (21, 3)."""
-    art = torch.as_tensor(np.asarray(articulation, np.float64).reshape(1, 15, 3))
-    w_T_j, kp = forward_kinematics(art, scale)
-    return w_T_j[0].numpy(), kp[0].numpy()
+    """forward_kinematics of one hand in numpy: (15, 3) -> w_T_j (16, 4, 4), w_keypoints (21, 3).
+
+    The per-frame fit and meshes call it a few times a frame, where torch's per-call cost would
+    dominate; test_hand_model holds it to forward_kinematics.
+    """
+    offsets, rest_rot, tip_offsets = _rest_skeleton_np()
+    local_rot = rest_rot[1:] @ axis_angle_to_matrix_np(np.reshape(articulation, (15, 3)))
+    w_T_j = np.tile(np.eye(4), (NUM_JOINTS, 1, 1))
+    for j in range(1, NUM_JOINTS):  # a parent comes before its children
+        p_T = w_T_j[PARENTS[j]]
+        w_T_j[j, :3, 3] = p_T[:3, 3] + p_T[:3, :3] @ offsets[j]
+        w_T_j[j, :3, :3] = p_T[:3, :3] @ local_rot[j - 1]
+    tips_T = w_T_j[list(TIP_JOINTS)]
+    tips = tips_T[:, :3, 3] + (tips_T[:, :3, :3] @ tip_offsets[..., None])[..., 0]
+    w_T_j[:, :3, 3] *= scale
+    w_keypoints = np.concatenate([w_T_j[:, :3, 3], tips * scale])[_KEYPOINT_ROWS]
+    return w_T_j, w_keypoints

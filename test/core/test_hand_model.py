@@ -89,3 +89,17 @@ def test_mirror_round_trip():
     assert left.is_watertight and left.volume == pytest.approx(
         trimesh.Trimesh(mesh.rest_vertices, mesh.faces, process=False).volume)
     assert left.volume > 0  # outward normals after mirroring
+
+
+def test_the_numpy_kinematics_are_the_torch_ones():
+    from ihoi_core.geometry import axis_angle_to_matrix
+    rng = np.random.default_rng(2)
+    aa = np.concatenate([rng.normal(size=(40, 3)), np.zeros((1, 3)),
+                         1e-5 * rng.normal(size=(4, 3))])
+    np.testing.assert_allclose(axis_angle_to_matrix_np(aa),
+                               axis_angle_to_matrix(torch.as_tensor(aa)).numpy(), atol=1e-14)
+    for art in sample_articulation(rng, 10, spread=1.5):
+        w_T_j, kp = forward_kinematics(torch.as_tensor(art[None]), 1.3)
+        np_T_j, np_kp = forward_kinematics_np(art, 1.3)
+        np.testing.assert_allclose(np_T_j, w_T_j[0].numpy(), atol=1e-12)
+        np.testing.assert_allclose(np_kp, kp[0].numpy(), atol=1e-12)
