@@ -114,9 +114,11 @@ class HandMesh:
         cores)."""
         w_T_j, _ = forward_kinematics_np(articulation, 1.0)
         skin_T = (w_T_j @ _rest_T_j_inv().numpy())[:, :3].reshape(NUM_JOINTS, 12)
+        # float32 like the weights and vertices: mixed types cost einsum 6x the time
+        skin_T = skin_T.astype(np.float32)
         vertex_T = np.einsum('vj,jm->vm', self.skin_weights, skin_T).reshape(-1, 3, 4)
         w_vertices = np.einsum('vkl,vl->vk', vertex_T[..., :3], self.rest_vertices)
-        return ((w_vertices + vertex_T[..., 3]) * scale).astype(np.float32)
+        return ((w_vertices + vertex_T[..., 3]) * np.float32(scale)).astype(np.float32, copy=False)
 
 
 @dataclass(frozen=True)
