@@ -16,8 +16,10 @@ prints the frames sent and, from the node's /diagnostics totals, the frames the 
 processed and dropped from its latest-frame queue, the frames lost unseen (sent - received) and
 the message-lost events the node's subscription reported, and the end-to-end latency of the
 frames the node answered: from publishing the image to receiving the frame's ~/object_mesh
-Marker, in the publisher's process. `--node-param` runs the object stage (`checkpoint:=` a
-weights file) or changes any other node parameter.
+Marker, in the publisher's process, and the node's own (image received to frame published,
+the median over its 0.5 s /diagnostics windows of each window's median and p90).
+`--node-param` runs the object stage (`checkpoint:=` a weights file) or changes any other node
+parameter.
 """
 from __future__ import annotations
 
@@ -79,6 +81,10 @@ class Outcome:
     answered: int = 0  # frames whose ~/object_mesh came back to the publisher
     latency_ms_median: float = float('nan')  # image published -> its ~/object_mesh received
     latency_ms_p90: float = float('nan')
+    # the node's own end_to_end (image received -> frame published), from its /diagnostics:
+    # the median over the stream's windows of each window's median and p90
+    node_e2e_ms_median: float = float('nan')
+    node_e2e_ms_p90: float = float('nan')
 
     @property
     def lost_unseen(self) -> int:
@@ -190,6 +196,7 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     totals = []  # (time, {counter: total}) per diagnostics message of the node
+    node_windows = []  # (time, end-to-end median, p90 ms) per diagnostics window of the node
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -197,6 +204,9 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
                 values = {kv.key: kv.value for kv in status.values}
                 totals.append((time.monotonic(), {c: int(values.get(f'{c}_total', 0))
                                                   for c in _COUNTERS}))
+                if 'end_to_end_ms_median' in values:  # the node's own: arrival to published
+                    node_windows.append((time.monotonic(), float(values['end_to_end_ms_median']),
+                                         float(values['end_to_end_ms_p90'])))
 
     def spin_for(seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -246,11 +256,15 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
         after = _settled(totals, last_s, spin_for, settle_timeout_s)
         counts = {c: after[c] - before[c] for c in _COUNTERS}
         latencies = [(answered_s[i] - sent_s[i]) * 1e3 for i in answered_s]
+        windows = [(m, p) for t, m, p in node_windows if start_s < t <= last_s]
         return {'sent': case.frames, 'received': counts['received'],
                 'processed': counts['processed'], 'dropped': counts['dropped'],
                 'lost_events': counts['lost'], 'answered': len(latencies),
                 **({'latency_ms_median': float(np.median(latencies)),
-                    'latency_ms_p90': float(np.percentile(latencies, 90))} if latencies else {})}
+                    'latency_ms_p90': float(np.percentile(latencies, 90))} if latencies else {}),
+                **({'node_e2e_ms_median': float(np.median([m for m, _ in windows])),
+                    'node_e2e_ms_p90': float(np.median([p for _, p in windows]))}
+                   if windows else {})}
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -288,7 +302,7 @@ def camera_frame(width: int, height: int):
 HEADER = (f'{"size":>9} {"images":<10} {"publisher":<11} {"node sub":<11} {"profile":<7} '
           f'{"sent":>4} '
           f'{"received":>8} {"processed":>9} {"dropped":>7} {"lost unseen":>11} '
-          f'{"lost events":>11} {"e2e ms p50/p90":>14}')
+          f'{"lost events":>11} {"e2e ms p50/p90":>14} {"node e2e ms":>11}')
 
 
 def format_row(outcome: Outcome) -> str:
@@ -301,7 +315,8 @@ def format_row(outcome: Outcome) -> str:
             f'{"on" if case.profile else "off":<7} {outcome.sent:>4} {outcome.received:>8} '
             f'{outcome.processed:>9} {outcome.dropped:>7} {outcome.lost_unseen:>11} '
             f'{outcome.lost_events:>11} '
-            f'{f"{outcome.latency_ms_median:.0f}/{outcome.latency_ms_p90:.0f}":>14}')
+            f'{f"{outcome.latency_ms_median:.0f}/{outcome.latency_ms_p90:.0f}":>14} '
+            f'{f"{outcome.node_e2e_ms_median:.0f}/{outcome.node_e2e_ms_p90:.0f}":>11}')
 
 
 def all_cases(sizes: list[tuple[int, int]], publishers: list[str], profiles: list[bool],
