@@ -257,7 +257,8 @@ def _stream_block(pipeline, image, seconds: float, rate_hz: float, mode: str
         if 'object_age' in result.timings_ms:
             ages.append(result.timings_ms['object_age'])
 
-    run = {'sequential': lambda t: second(first(t)), 'overlapped': Overlapped(first, second),
+    overlapped = Overlapped(first, second) if mode == 'overlapped' else None
+    run = {'sequential': lambda t: second(first(t)), 'overlapped': overlapped,
            'video': through_video, 'async': through_video}[mode]
     feeder = threading.Thread(target=feed, daemon=True)
     feeder.start()
@@ -265,7 +266,7 @@ def _stream_block(pipeline, image, seconds: float, rate_hz: float, mode: str
     while time.perf_counter() < end_s:
         run(inbox.take())
     stop.set()
-    for closable in (run if mode == 'overlapped' else None, video):
+    for closable in (overlapped, video):
         if closable is not None:
             closable.close()
     pipeline.object_model = object_model
