@@ -543,25 +543,22 @@ def test_every_frame_gets_its_object_mesh_with_object_async_on_and_off(context, 
     node = make_node(context, pipeline, max_image_pixels=height * width,
                      object_async=object_async)
     probe = Probe(context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(probe.node)
     try:
-        assert spin_until(executor, probe.matched)
-        for sec in (7, 8, 9):  # the first frame of a track waits for its own object
-            probe.image_pub.publish(image_message(rgb, sec=sec, encoding='rgb8', padding=0))
-            def answered(sec=sec):
-                return [m for m in probe.received['object_mesh'] if m.header.stamp.sec == sec]
-            assert spin_until(executor, answered, 60.0)
-            assert [(m.id, m.action) for m in answered()] == [(0, Marker.ADD)], sec
-            assert len(answered()[0].points) > 100
-        assert (node.video._objects is not None) == object_async
-    finally:
-        executor.shutdown()
-        node.destroy_node()
+        with running(context, node, probe) as executor:
+            assert spin_until(executor, probe.matched)
+            for sec in (7, 8, 9):  # the first frame of a track waits for its own object
+                probe.image_pub.publish(image_message(rgb, sec=sec, encoding='rgb8', padding=0))
+
+                def answered(sec=sec):
+                    return [m for m in probe.received['object_mesh']
+                            if m.header.stamp.sec == sec]
+                assert spin_until(executor, answered, 60.0)
+                assert [(m.id, m.action) for m in answered()] == [(0, Marker.ADD)], sec
+                assert len(answered()[0].points) > 100
+            assert (node.video._objects is not None) == object_async
         assert not node.worker_alive
+    finally:
         pipeline.close()
-        probe.node.destroy_node()
 
 
 def _run_node(*ros_args, timeout_s=90.0, interrupt_after=None):
