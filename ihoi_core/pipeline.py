@@ -72,6 +72,15 @@ def other_hands(hands: list[HandResult], chosen: HandResult) -> list[HandResult]
     return sorted((h for h in hands if h is not chosen), key=lambda h: -h.box_size_px)
 
 
+def object_hands(hands: list[HandResult], policy: str) -> list[HandResult]:
+    """The hands that get an object under `policy`: the chosen one first, then with 'all' the
+    others, largest first (PipelineResult.objects' order)."""
+    chosen = choose_hand(hands, policy)
+    if chosen is None:
+        return []
+    return [chosen, *(other_hands(hands, chosen) if policy == 'all' else [])]
+
+
 @dataclass
 class HandStage:
     """A frame after Pipeline.hands: its image and a result holding the fitted hands."""
@@ -122,14 +131,13 @@ class Pipeline:
         """The second half: the objects of the hands of `stage` (torch), which it completes.
         May run on another thread than `hands`, one frame behind it (overlap.py)."""
         result, timings = stage.result, stage.result.timings_ms
-        chosen = choose_hand(result.hands, self.config.hand)
-        if chosen is not None:
-            others = other_hands(result.hands, chosen) if self.config.hand == 'all' else []
+        hands = object_hands(result.hands, self.config.hand)
+        if hands:
             # the object models that take depth get it; RGB-only calls stay as they were
             depth_kw = {} if stage.depth_m is None else {'depth_m': stage.depth_m}
             result.objects = [self._object_or_failure(stage.image_rgb, result.intrinsics, hand,
                                                       result, timings, depth_kw)
-                              for hand in [chosen, *others]]
+                              for hand in hands]
         timings['total'] = sum(timings.values())
         return result
 

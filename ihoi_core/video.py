@@ -21,6 +21,7 @@ from ihoi_core.fusion import FusedObject, FusionConfig
 from ihoi_core.geometry import invert_transform
 from ihoi_core.hand_fit import HandFit, posed_keypoints, reprojection_error
 from ihoi_core.overlap import Overlapped
+from ihoi_core.pipeline import object_hands
 from ihoi_core.smoothing import HandSmoother, SmoothingConfig
 from ihoi_core.tracking import HandTracker, TrackerConfig
 from ihoi_core.types import (CameraIntrinsics, HandObject, HandResult, ObjectMesh,
@@ -182,8 +183,8 @@ class VideoPipeline:
         with self._object_done:
             self._object_done.wait_for(lambda: all(s.mesh_stamp_s is not None for s in new),
                                        FIRST_OBJECT_WAIT_S)
-            result.objects = [self._latest_object(hand)
-                              for hand in self._object_hands(result.hands)]
+            hands = object_hands(result.hands, self.pipeline.config.hand)
+            result.objects = [self._latest_object(hand) for hand in hands]
         result.timings_ms['object_wait'] = (time.perf_counter() - start) * 1000.0
 
     def _finish_objects(self, item) -> None:
@@ -255,18 +256,9 @@ class VideoPipeline:
             result.objects = [self._object(item, new_hands[id(item.hand)],
                                            grids.get(id(item.hand))) for item in result.objects]
         else:
-            result.objects = [self._latest_object(new_hands[id(hand)])
-                              for hand in self._object_hands(result.hands)]
+            hands = object_hands(result.hands, self.pipeline.config.hand)
+            result.objects = [self._latest_object(new_hands[id(hand)]) for hand in hands]
         result.hands = [new_hands[id(hand)] for hand in result.hands]
-
-    def _object_hands(self, hands: list[HandResult]) -> list[HandResult]:
-        """The hands that get an object, as Pipeline.objects picks them (the `hand` policy)."""
-        from ihoi_core.pipeline import choose_hand, other_hands
-        policy = self.pipeline.config.hand
-        chosen = choose_hand(hands, policy)
-        if chosen is None:
-            return []
-        return [chosen, *(other_hands(hands, chosen) if policy == 'all' else [])]
 
     def _latest_object(self, hand: HandResult) -> HandObject:
         """object_async: the track's latest object, moved with the hand to this frame."""
