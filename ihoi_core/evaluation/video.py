@@ -237,10 +237,11 @@ def object_figures(sequence, frames: list) -> dict:
         return {}
     raw_f, fused_f, raw_change, fused_change, raw_floor, fused_floor = [], [], [], [], [], []
     raw_c, fused_c = [], []
+    c_truths, fused_c_by_frame = {}, {}  # for the aged objects: the truth, the own F@5
     previous = None
     for k in steady:
         w_truth = transform_points(sequence.w_T_o[k], sequence.o_surface)
-        c_truth = transform_points(sequence.hands[0].c_T_w[k], w_truth)
+        c_truths[k] = c_truth = transform_points(sequence.hands[0].c_T_w[k], w_truth)
         frame = frames[k]
         for points, c_T_w, scores, c_scores in ((frame.raw_mesh, frame.raw_c_T_w, raw_f, raw_c),
                                                 (frame.mesh, frame.c_T_w, fused_f, fused_c)):
@@ -249,6 +250,8 @@ def object_figures(sequence, frames: list) -> dict:
                 c_points = transform_points(np.asarray(c_T_w, np.float64),
                                             points[:SURFACE_POINTS])
                 c_scores.append(point_metrics(c_points, c_truth)['f5'])
+        if frame.mesh is not None:
+            fused_c_by_frame[k] = fused_c[-1]
         if previous is not None:
             for now, before, changes, floors in (
                     (frame.raw_dense, previous.raw_dense, raw_change, raw_floor),
@@ -260,7 +263,7 @@ def object_figures(sequence, frames: list) -> dict:
                                          + chamfer_mm(before[:n], before[n:])))
         previous = frame
     mean = (lambda v: float(np.mean(v)) if v else float('nan'))
-    aged = {f'f5_camera_aged_{age}': aged_f5_ratio(sequence, frames, steady, age)
+    aged = {f'f5_camera_aged_{age}': aged_f5_ratio(frames, c_truths, fused_c_by_frame, age)
             for age in AGES_FRAMES}
     return {'steady_frames': len(steady), 'f5_per_frame': mean(raw_f), 'f5_fused': mean(fused_f),
             **aged,
@@ -274,21 +277,20 @@ def object_figures(sequence, frames: list) -> dict:
             'mesh_change_floor_fused_mm': mean(fused_floor)}
 
 
-def aged_f5_ratio(sequence, frames: list, steady: list[int], age: int) -> float:
-    """Camera-frame F@5 of the fused object `age` frames old, moved with each steady frame's
-    hand (the wrist-frame shape of frame k - age at frame k's pose), over that of the frame's
-    own fused object, on the frames where both exist."""
+def aged_f5_ratio(frames: list, c_truths: dict[int, np.ndarray], own_f5: dict[int, float],
+                  age: int) -> float:
+    """Camera-frame F@5 of the fused object `age` frames old, moved with each frame's hand (the
+    wrist-frame shape of frame k - age at frame k's pose), over the frame's own (`own_f5`, by
+    frame), on the frames of `c_truths` (their true camera-frame surfaces) where both exist."""
     aged, now = [], []
-    for k in steady:
+    for k, c_truth in c_truths.items():
         old = frames[k - age] if k >= age else None
-        if old is None or old.mesh is None or frames[k].mesh is None:
+        if old is None or old.mesh is None or k not in own_f5:
             continue
-        c_T_w = np.asarray(frames[k].c_T_w, np.float64)
-        c_truth = transform_points(sequence.hands[0].c_T_w[k],
-                                   transform_points(sequence.w_T_o[k], sequence.o_surface))
-        for w_points, scores in ((old.mesh, aged), (frames[k].mesh, now)):
-            c_points = transform_points(c_T_w, w_points[:SURFACE_POINTS])
-            scores.append(point_metrics(c_points, c_truth)['f5'])
+        c_points = transform_points(np.asarray(frames[k].c_T_w, np.float64),
+                                    old.mesh[:SURFACE_POINTS])
+        aged.append(point_metrics(c_points, c_truth)['f5'])
+        now.append(own_f5[k])
     return float(np.mean(aged) / np.mean(now)) if now and np.mean(now) > 0 else float('nan')
 
 

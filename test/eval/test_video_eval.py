@@ -136,21 +136,26 @@ def test_oracle_fusion_of_exact_grids_recovers_the_object_and_weights_what_depth
 
 
 def test_an_older_shape_moved_with_the_hand_scores_as_its_own_frame_when_the_object_is_steady():
+    from ihoi_core.evaluation.metrics import point_metrics
     from ihoi_core.evaluation.video import aged_f5_ratio
+    from ihoi_core.geometry import transform_points
     rng = np.random.default_rng(3)
-    o_surface, w_T_o = _centred_sphere(rng, 0.5, 8)
+    o_surface, _ = _centred_sphere(rng, 0.5, 8)
     w_truth = o_surface + NORM_CENTER_W
     c_T_w = np.tile(np.eye(4), (8, 1, 1))
     c_T_w[:, :3, 3] = np.stack([np.linspace(0.0, 0.1, 8), np.zeros(8), np.full(8, 0.5)], 1)
+    c_truths = {k: transform_points(c_T_w[k], w_truth) for k in range(8)}
 
-    def frame(k, w_points):
-        return _Frame(np.zeros(45), c_T_w[k], np.zeros(45), c_T_w[k], 0, w_points, w_points)
-    sequence = SimpleNamespace(o_surface=o_surface, w_T_o=w_T_o,
-                               hands=[SimpleNamespace(c_T_w=c_T_w)])
-    steady = list(range(8))
-    exact = [frame(k, w_truth) for k in range(8)]
-    assert aged_f5_ratio(sequence, exact, steady, 2) == pytest.approx(1.0)
+    def frames_of(w_points):
+        return [_Frame(np.zeros(45), c_T_w[k], np.zeros(45), c_T_w[k], 0, w_points[k],
+                       w_points[k]) for k in range(8)]
+
+    def own_f5(frames):
+        return {k: point_metrics(transform_points(c_T_w[k], f.mesh), c_truths[k])['f5']
+                for k, f in enumerate(frames)}
+    exact = frames_of([w_truth] * 8)
+    assert aged_f5_ratio(exact, c_truths, own_f5(exact), 2) == pytest.approx(1.0)
     # The first two frames' shapes were twice the size: aged by 4, frames 4-5 show them.
-    grown = [frame(k, 2.0 * o_surface + NORM_CENTER_W if k < 2 else w_truth) for k in range(8)]
-    assert aged_f5_ratio(sequence, grown, steady, 4) == pytest.approx(0.5)  # 2 of 4 score 0
-    assert np.isnan(aged_f5_ratio(sequence, exact, steady, 8))  # no frame that old
+    grown = frames_of([2.0 * o_surface + NORM_CENTER_W] * 2 + [w_truth] * 6)
+    assert aged_f5_ratio(grown, c_truths, own_f5(grown), 4) == pytest.approx(0.5)  # 2 of 4: 0
+    assert np.isnan(aged_f5_ratio(exact, c_truths, own_f5(exact), 8))  # no frame that old
