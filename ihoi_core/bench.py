@@ -342,13 +342,12 @@ def object_stage_parts(pipeline, image_path: str = '', repeats: int = 15, warmup
         grid_mesh(grid, hand, encoded.mirrored, cfg.max_gap_to_hand_m)
         end = time.perf_counter()
         with torch.inference_mode():
-            points = torch.zeros(1, cfg.chunk_size, 3)
-            _, weight, bias = folded.decoder_input(points, encoded.features, encoded.condition)
-            inputs = torch.rand(1, cfg.chunk_size, weight.shape[-1])
+            hands = folded.fold(encoded.features, encoded.condition)
+            chunks = [torch.rand(1, hands.weight.shape[-1], min(cfg.chunk_size, queried - at))
+                      for at in range(0, queried, cfg.chunk_size)]
             t = time.perf_counter()
-            for chunk_start in range(0, queried, cfg.chunk_size):
-                count = min(cfg.chunk_size, queried - chunk_start)
-                folded.decoder_tail(inputs[:, :count], weight, bias)
+            for inputs in chunks:
+                hands.decoder_tail(inputs)
             products_s = time.perf_counter() - t
         if repeat < warmup:
             continue

@@ -65,14 +65,15 @@ class ImageEncoder(nn.Module):
         return levels, F.relu(self.global_fc(x.mean(dim=(2, 3))))
 
 
-def sample_levels(levels: list[torch.Tensor], crop_uv: torch.Tensor,
-                  crop_size: int) -> list[torch.Tensor]:
+def sample_levels(levels: list[torch.Tensor], crop_uv: torch.Tensor, crop_size: int,
+                  channels_first: bool = False) -> list[torch.Tensor]:
     """Bilinear features at crop pixel coordinates, at every level.
 
     levels: [(B, C, h, w)] feature maps covering the whole crop; crop_uv: (B, N, 2) continuous
-    pixels of the crop (pixel i covers [i, i + 1)); returns one (B, N, C) per level, zero for
-    points that project outside the crop.
+    pixels of the crop (pixel i covers [i, i + 1)); returns one (B, N, C) per level, or
+    (B, C, N) with channels_first, zero for points that project outside the crop.
     """
     grid = (2.0 * crop_uv / crop_size - 1.0)[:, :, None, :]  # (B, N, 1, 2), align_corners=False
-    return [F.grid_sample(level, grid, mode='bilinear', padding_mode='zeros',
-                          align_corners=False)[..., 0].transpose(1, 2) for level in levels]
+    sampled = [F.grid_sample(level, grid, mode='bilinear', padding_mode='zeros',
+                             align_corners=False)[..., 0] for level in levels]
+    return sampled if channels_first else [values.transpose(1, 2) for values in sampled]

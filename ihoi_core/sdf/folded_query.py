@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.hand_model import NUM_ARTICULATED
@@ -27,7 +26,8 @@ from ihoi_core.sdf.network import (DEPTH_CHANNELS, HandObjectSDF, ImageFeatures,
 class FoldedQuery:
     """A callable like model.query(n_points, features, hand) -> (B, N) SDF, normalized units,
     for inference (its activations work in place: not for training). The model's weights are
-    read on every call, so it follows a model that changes."""
+    read at every fold, so it follows a model that changes; fold once per image and hand to
+    query many chunks of points."""
 
     def __init__(self, model: HandObjectSDF):
         cfg = model.cfg
@@ -92,37 +92,28 @@ class FoldedQuery:
     def __call__(self, n_points: torch.Tensor, features: ImageFeatures,
                  hand: HandCondition) -> torch.Tensor:
         """n_points: (B, N, 3) normalized frame of `hand` -> (B, N) SDF, normalized units."""
-        inputs, weight, bias = self.decoder_input(n_points, features, hand)
-        return self.decoder_tail(inputs, weight, bias)
+        return self.fold(features, hand)(n_points)
 
-    def decoder_input(self, n_points: torch.Tensor, features: ImageFeatures,
-                      hand: HandCondition) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The folded first product's operands: inputs (B, N, D), weight (B, 2h, D) and bias
-        (B, 2h); inputs @ weight^T + bias are layer 0's pre-activation and then the skip
-        layer's per-point term."""
+    def fold(self, features: ImageFeatures, hand: HandCondition) -> 'FoldedHands':
+        """The per-image-and-hand part of the query, computed once for all its points."""
         model, dec = self.model, self.model.decoder
-        dtype = n_points.dtype
+        dtype = hand.c_T_w.dtype
         hidden = dec.cfg.hidden
         skip = dec.cfg.skip_layer
         c_R_w = hand.c_T_w[:, :3, :3].to(dtype)
         c_t_w = hand.c_T_w[:, :3, 3].to(dtype)
         centre = torch.as_tensor(NORM_CENTER_W, dtype=dtype)
+        batch = c_R_w.shape[0]
         # The pixel of each point: uvw = (wrist @ R^T + t) @ K^T, affine in n_points.
         K_T = features.crop_K.transpose(1, 2)
         uv_map = NORM_HALF_SIZE_M * c_R_w.transpose(1, 2) @ K_T  # (B, 3, 3)
         uv_offset = ((centre @ c_R_w.transpose(1, 2)) + c_t_w)[:, None] @ K_T  # (B, 1, 3)
-        uvw = torch.baddbmm(uv_offset, n_points, uv_map)
-        crop_uv = uvw[..., :2] / uvw[..., 2:].clamp_min(1e-3)
-        pixel = sample_levels(features.levels, crop_uv, features.crop_size)
+        depth_map = depth_offset = None
         if model.cfg.depth_inputs:  # the camera depth is affine in n_points too
             depth_map = NORM_HALF_SIZE_M * c_R_w[:, 2][:, :, None]  # (B, 3, 1)
             depth_offset = (centre @ c_R_w[:, 2].T)[:, None, None] + c_t_w[:, 2, None, None]
-            c_depth = torch.baddbmm(depth_offset, n_points, depth_map)[..., 0]
-            pixel = pixel + [observed_depth_inputs(c_depth, crop_uv, features.depth_crop,
-                                                   features.crop_size, model.cfg.depth_clamp)]
         joint_map = self._joint_map(hand, dtype) if self.joints else None
-        G, g = self._angles_map(joint_map, n_points.shape[0], dtype)
-        angles = torch.baddbmm(g, n_points, G)
+        G, g = self._angles_map(joint_map, batch, dtype)
 
         # The per-point weights of layer 0 and of the skip layer's input half, (2h, point_dim).
         w_in = torch.cat([dec.layers[0].weight, dec.layers[skip].weight[:, hidden:]], 0)
@@ -142,30 +133,68 @@ class FoldedQuery:
         fixed = [w_in[:, self.cols.get(role, [])][None].expand(len(w_n), -1, -1)
                  for role in ('sin', 'cos', 'pixel', 'observed')]
         weight = torch.cat([fixed[0], fixed[1], w_n, fixed[2], fixed[3]], 2)
-        trig = [torch.sin(angles), torch.cos(angles)] if angles.shape[-1] else []
-        return torch.cat(trig + [n_points] + pixel, -1), weight, bias
-
-    def decoder_tail(self, inputs: torch.Tensor, weight: torch.Tensor,
-                     bias: torch.Tensor) -> torch.Tensor:
-        """decoder_input's operands -> (B, N) SDF: the product, then the decoder's layers."""
-        dec = self.model.decoder
-        hidden, skip = dec.cfg.hidden, dec.cfg.skip_layer
-        both = torch.baddbmm(bias[:, None], inputs, weight.transpose(1, 2))  # (B, N, 2h)
-        x, skip_term = _activate(dec, both[..., :hidden]), both[..., hidden:]
-        for i in range(1, dec.cfg.layers):
-            layer = dec.layers[i]
-            if i == skip:
-                x = torch.baddbmm(skip_term, x, layer.weight[:, :hidden].T.expand(len(x), -1, -1))
-            else:
-                x = F.linear(x, layer.weight, layer.bias)
-            x = _activate(dec, x)
-        return dec.out(x)[..., 0]
+        return FoldedHands(model, features, uv_map, uv_offset, depth_map, depth_offset,
+                           G.transpose(1, 2).contiguous(), g.transpose(1, 2).contiguous(),
+                           weight, bias[:, :, None])
 
     @staticmethod
     def _raw_pose_sample(hand: HandCondition, features: ImageFeatures) -> torch.Tensor:
         batch = hand.articulation.shape[0]
         return torch.cat([hand.articulation.reshape(batch, -1), (hand.scale - 1.0)[:, None],
                           features.global_feature], 1)
+
+
+class FoldedHands:
+    """FoldedQuery.fold's result: a callable (B, N, 3) normalized points -> (B, N) SDF. It
+    works channels first (B, features, N): the sampled image features come that way, and each
+    input block is then one contiguous copy."""
+
+    def __init__(self, model: HandObjectSDF, features: ImageFeatures, uv_map, uv_offset,
+                 depth_map, depth_offset, angles_map, angles_offset, weight, bias):
+        self.model, self.features = model, features
+        self.uv_map, self.uv_offset = uv_map, uv_offset
+        self.depth_map, self.depth_offset = depth_map, depth_offset
+        self.angles_map, self.angles_offset = angles_map, angles_offset  # (B, A, 3), (B, A, 1)
+        self.weight, self.bias = weight, bias  # (B, 2h, D), (B, 2h, 1)
+
+    def __call__(self, n_points: torch.Tensor) -> torch.Tensor:
+        return self.decoder_tail(self.decoder_input(n_points))
+
+    def decoder_input(self, n_points: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3) -> the folded product's inputs, (B, D, N): weight @ inputs + bias are
+        layer 0's pre-activation and then the skip layer's per-point term."""
+        features = self.features
+        uvw = torch.baddbmm(self.uv_offset, n_points, self.uv_map)
+        crop_uv = uvw[..., :2] / uvw[..., 2:].clamp_min(1e-3)
+        pixel = sample_levels(features.levels, crop_uv, features.crop_size, channels_first=True)
+        if self.depth_map is not None:
+            c_depth = torch.baddbmm(self.depth_offset, n_points, self.depth_map)[..., 0]
+            pixel.append(observed_depth_inputs(c_depth, crop_uv, features.depth_crop,
+                                               features.crop_size,
+                                               self.model.cfg.depth_clamp).transpose(1, 2))
+        n_first = n_points.transpose(1, 2)
+        parts = [n_first] + pixel
+        if self.angles_map.shape[1]:
+            angles = torch.baddbmm(self.angles_offset, self.angles_map, n_first)
+            parts = [torch.sin(angles), torch.cos(angles)] + parts
+        return torch.cat(parts, 1)
+
+    def decoder_tail(self, inputs: torch.Tensor) -> torch.Tensor:
+        """decoder_input's (B, D, N) -> (B, N) SDF: the product, then the decoder's layers."""
+        dec = self.model.decoder
+        hidden, skip = dec.cfg.hidden, dec.cfg.skip_layer
+        batch = len(inputs)
+        both = torch.baddbmm(self.bias, self.weight, inputs)  # (B, 2h, N)
+        x, skip_term = _activate(dec, both[:, :hidden]), both[:, hidden:]
+        for i in range(1, dec.cfg.layers):
+            layer = dec.layers[i]
+            if i == skip:
+                x = torch.baddbmm(skip_term, layer.weight[:, :hidden].expand(batch, -1, -1), x)
+            else:
+                x = torch.baddbmm(layer.bias[:, None], layer.weight.expand(batch, -1, -1), x)
+            x = _activate(dec, x)
+        out = dec.out
+        return torch.baddbmm(out.bias[:, None], out.weight.expand(batch, -1, -1), x)[:, 0]
 
 
 def _activate(decoder, x: torch.Tensor) -> torch.Tensor:

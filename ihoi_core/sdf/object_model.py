@@ -7,6 +7,8 @@ Left hands are reconstructed in their mirrored right-hand view (hand_view.py).
 """
 from __future__ import annotations
 
+import functools
+
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -112,8 +114,12 @@ class SDFObjectModel:
         chunk = self.config.chunk_size
         condition = encoded.condition
         condition.w_T_j  # the cached joint frames, computed once outside the compiled graph
-        query = (self._query() if compiled else
-                 FoldedQuery(self.model) if self.config.folded_query else self.model.query)
+        if self.config.folded_query and not compiled:
+            with torch.inference_mode():
+                query = FoldedQuery(self.model).fold(encoded.features, condition)
+        else:
+            query = functools.partial(self._query() if compiled else self.model.query,
+                                      features=encoded.features, hand=condition)
 
         def sdf_fn(n_points: np.ndarray) -> np.ndarray:
             # Compiled graphs are guarded on the grad mode and torch.compile fails under
@@ -123,7 +129,7 @@ class SDFObjectModel:
                 count = pts.shape[1]
                 if compiled and count < chunk:
                     pts = torch.nn.functional.pad(pts, (0, 0, 0, chunk - count))
-                return query(pts, encoded.features, condition)[0, :count].numpy()
+                return query(pts)[0, :count].numpy()
         return sdf_fn
 
     def _query(self):
