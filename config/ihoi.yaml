@@ -26,6 +26,9 @@ ihoi_node:
     # Input reliability: auto, reliable or best_effort; auto = as the image publishers (reliable if
     # all are) (one of auto, reliable, best_effort)
     qos: 'auto'
+    # Trade a frame that waited over half the camera's frame interval for the next one when it is
+    # due; fresher output, a few frames fewer processed
+    fresh_frames: true
     # Which hands get an object: all, largest, right or left; all: every hand its own, the others:
     # the largest (of that side) (one of all, largest, right, left; dynamic)
     hand: 'all'

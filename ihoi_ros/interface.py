@@ -132,6 +132,9 @@ class NodeSettings:
     qos: str = parameter(
         'auto', 'Input reliability: auto, reliable or best_effort; auto = as the image '
         'publishers (reliable if all are)', choices=QOS_CHOICES)
+    fresh_frames: bool = parameter(
+        True, "Trade a frame that waited over half the camera's frame interval for the next "
+        'one when it is due; fresher output, a few frames fewer processed')
     hand: str = parameter(
         _PIPELINE.hand, 'Which hands get an object: all, largest, right or left; all: every '
         'hand its own, the others: the largest (of that side)',

@@ -25,7 +25,6 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from ihoi_core.overlap import HandOff
 from ihoi_core.overlay import draw_overlay
 from ihoi_core.settings import build_pipeline
 from ihoi_core.types import CameraIntrinsics, InputError
@@ -38,7 +37,7 @@ from ihoi_ros.image_conversion import camera_info_to_intrinsics, image_to_rgb
 from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETER_SPECS, PARAMETERS, NodeSettings,
                                 ParameterSpec, camera_info_topic_for, parameter_problem)
 from ihoi_ros.result_messages import ResultMessages, result_messages
-from ihoi_ros.worker import StageStats, ThrottledWarnings, window_summary
+from ihoi_ros.worker import FrameQueue, StageStats, ThrottledWarnings, window_summary
 
 SHUTDOWN_TIMEOUT_S = 2.0  # the worker is joined within this on destroy_node()
 QOS_CHECK_PERIOD_S = 0.5  # qos auto: how often the image topic's publishers are looked up
@@ -87,7 +86,8 @@ class IhoiNode(Node):
         # Track ids, smoothing and fusion: the state of this node's one camera stream.
         self.video = VideoPipeline(self.pipeline, video_config) if video_config.tracks else None
         self.stats = StageStats()
-        self._queue = HandOff()  # latest frame wins
+        self._queue = FrameQueue(self.settings.fresh_frames,
+                                 on_drop=lambda: self.stats.count('dropped'))
         self._warnings = ThrottledWarnings(period_s=5.0)
         self._camera_intrinsics = None  # of the last usable CameraInfo
         self._marker_ids = 1  # Marker ids the last frame used (a later frame deletes the rest)
@@ -155,8 +155,7 @@ class IhoiNode(Node):
 
     def _on_image(self, msg: Image | CompressedImage) -> None:
         self.stats.count('received')
-        if self._queue.put((msg, time.perf_counter())):
-            self.stats.count('dropped')
+        self._queue.put(msg)
 
     def _on_message_lost(self, status) -> None:
         """Frames the middleware saw go missing in transport (/diagnostics: lost_total)."""

@@ -31,7 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'  # Fast DDS 2.x reads its XML profiles from here
@@ -85,6 +85,9 @@ class Outcome:
     # the median over the stream's windows of each window's median and p90
     node_e2e_ms_median: float = float('nan')
     node_e2e_ms_p90: float = float('nan')
+    # each stage of the node's /diagnostics (queue_wait, detect, object, ...): the median over
+    # the stream's windows of each window's median, ms
+    node_stages_ms: dict = field(default_factory=dict)
 
     @property
     def lost_unseen(self) -> int:
@@ -143,6 +146,10 @@ def _run_node_cases(cases: list[Case], node_profile: Path | None, domain_id: int
                 outcomes.append(publish_in_process(case, domain_id))
                 if log is not None:
                     log(format_row(outcomes[-1]))
+                    stages = outcomes[-1].node_stages_ms
+                    if stages:
+                        log('    node stages, median ms: ' + ', '.join(
+                            f'{stage} {ms:.1f}' for stage, ms in stages.items()))
                 if process.poll() is not None:
                     raise RuntimeError(f'the node exited ({process.returncode})')
             return outcomes
@@ -197,6 +204,7 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
     executor.add_node(node)
     totals = []  # (time, {counter: total}) per diagnostics message of the node
     node_windows = []  # (time, end-to-end median, p90 ms) per diagnostics window of the node
+    stage_windows = []  # (time, {stage: median ms}) per diagnostics window of the node
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -207,6 +215,9 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
                 if 'end_to_end_ms_median' in values:  # the node's own: arrival to published
                     node_windows.append((time.monotonic(), float(values['end_to_end_ms_median']),
                                          float(values['end_to_end_ms_p90'])))
+                    stage_windows.append((time.monotonic(), {
+                        key[:-len('_ms_median')]: float(value) for key, value in values.items()
+                        if key.endswith('_ms_median')}))
 
     def spin_for(seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -257,6 +268,7 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
         counts = {c: after[c] - before[c] for c in _COUNTERS}
         latencies = [(answered_s[i] - sent_s[i]) * 1e3 for i in answered_s]
         windows = [(m, p) for t, m, p in node_windows if start_s < t <= last_s]
+        stages = [medians for t, medians in stage_windows if start_s < t <= last_s]
         return {'sent': case.frames, 'received': counts['received'],
                 'processed': counts['processed'], 'dropped': counts['dropped'],
                 'lost_events': counts['lost'], 'answered': len(latencies),
@@ -264,7 +276,10 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
                     'latency_ms_p90': float(np.percentile(latencies, 90))} if latencies else {}),
                 **({'node_e2e_ms_median': float(np.median([m for m, _ in windows])),
                     'node_e2e_ms_p90': float(np.median([p for _, p in windows]))}
-                   if windows else {})}
+                   if windows else {}),
+                'node_stages_ms': {stage: float(np.median([w[stage] for w in stages
+                                                           if stage in w]))
+                                   for stage in dict.fromkeys(k for w in stages for k in w)}}
     finally:
         executor.shutdown()
         node.destroy_node()
