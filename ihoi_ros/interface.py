@@ -186,13 +186,14 @@ class NodeSettings:
         _PIPELINE.fuse_object, "Fuse each track's object over a steady grasp; SDF average in "
         'the wrist frame')
     object_async: bool = parameter(
-        _PIPELINE.object_async, "Publish each frame after its hands, with its track's latest object; the object "
-        "stage runs beside, a new track's first frame waits for its own. Needs tracks")
+        _PIPELINE.object_async, "Publish each frame after its hands, with its track's latest "
+        "object; the object stage runs beside, a new track's first frame waits for its own. "
+        'Needs tracks')
     publish_debug_image: bool = parameter(
         True, 'Publish ~/debug_image; drawn only while something subscribes', read_only=False)
     hand_search_budget_ms: float = parameter(
-        _PIPELINE.hand_search_budget_ms, 'Budget of a second MediaPipe pass on tiles, milliseconds; '
-        'runs when no hand or only a small one was found; 0 = off (off with tracking)',
+        _PIPELINE.hand_search_budget_ms, 'Budget of a second MediaPipe pass on tiles, '
+        'milliseconds; runs when no hand or only a small one was found; 0 = off (off with tracking)',
         range=(0.0, 1000.0))
     torch_threads: int = parameter(
         _PIPELINE.torch_threads, 'Torch threads of the object stage; 0 = torch default',
