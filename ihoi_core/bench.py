@@ -222,20 +222,21 @@ STREAM_MODES = ('sequential', 'overlapped', 'video', 'async')
 
 def _stream_block(pipeline, image, seconds: float, rate_hz: float, mode: str
                   ) -> tuple[list[float], list[float]]:
-    """A camera at rate_hz for `seconds` (latest frame wins), run in `mode` (STREAM_MODES):
+    """A camera at rate_hz for `seconds` into the node's FrameQueue (latest frame wins, a stale
+    one traded for the next), run in `mode` (STREAM_MODES):
     end-to-end latencies (ms, arrival to the frame's object) and, in 'async', the age of each
     frame's object shape (ms)."""
     import threading
     import time
 
-    from ihoi_core.overlap import HandOff, Overlapped
+    from ihoi_core.overlap import FrameQueue, Overlapped
     from ihoi_core.video import VideoConfig, VideoPipeline
-    inbox, stop, latencies, ages = HandOff(), threading.Event(), [], []
+    inbox, stop, latencies, ages = FrameQueue(), threading.Event(), [], []  # as the node's
 
     def feed():
         next_s = time.perf_counter()
         while not stop.is_set():
-            inbox.put(time.perf_counter())
+            inbox.put(None)
             next_s += 1.0 / rate_hz
             time.sleep(max(0.0, next_s - time.perf_counter()))
 
@@ -264,7 +265,8 @@ def _stream_block(pipeline, image, seconds: float, rate_hz: float, mode: str
     feeder.start()
     end_s = time.perf_counter() + seconds
     while time.perf_counter() < end_s:
-        run(inbox.take())
+        _, arrived_s = inbox.take()
+        run(arrived_s)
     stop.set()
     for closable in (overlapped, video):
         if closable is not None:

@@ -1,4 +1,5 @@
-"""Two frames in flight: the hands of frame t+1 (MediaPipe) while the object of frame t (torch).
+"""The latest-frame queue, and two frames in flight: the hands of frame t+1 (MediaPipe) while
+the object of frame t (torch).
 
 On two cores with one torch thread, MediaPipe and the object network can each hold a core. The
 caller's thread runs the first stage; a second thread runs the second stage. Between them is a
@@ -9,7 +10,11 @@ Each stage keeps its own state on its own thread (MediaPipe and torch: one insta
 from __future__ import annotations
 
 import threading
+import time
+from collections import deque
 from typing import Callable
+
+import numpy as np
 
 
 class HandOff:
@@ -58,6 +63,61 @@ class HandOff:
     @property
     def closed(self) -> bool:
         return self._closed
+
+
+
+class FrameQueue:
+    """The node's input: the latest frame wins. With `fresh`, a frame that has waited more than
+    half the camera's frame interval (the median gap between arrivals) is traded for the next
+    one when that is due: the worker then starts on a frame that has just arrived, and the
+    output is fresher for the same work. `on_drop` is called for every frame never taken."""
+
+    def __init__(self, fresh: bool = True, on_drop=lambda: None, clock=time.perf_counter):
+        self.fresh = fresh
+        self._slot = HandOff()
+        self._on_drop = on_drop
+        self._clock = clock
+        self._arrivals: deque[float] = deque(maxlen=FRESH_GAPS + 1)
+
+    def put(self, item) -> None:
+        """Queue a frame that arrives now."""
+        now = self._clock()
+        self._arrivals.append(now)
+        if self._slot.put((item, now)):
+            self._on_drop()
+
+    def take(self, timeout: float | None = None):
+        """(item, arrival time), or None after `timeout` seconds or once closed."""
+        taken = self._slot.take(timeout)
+        interval_s = self.interval_s()
+        if taken is None or not self.fresh or interval_s is None:
+            return taken
+        arrived_s = taken[1]
+        wait_s = arrived_s + FRESH_DUE * interval_s - self._clock()
+        if self._clock() - arrived_s <= interval_s / 2 or wait_s <= 0:
+            return taken
+        newer = self._slot.take(wait_s)
+        if newer is None:
+            return taken
+        self._on_drop()
+        return newer
+
+    def interval_s(self) -> float | None:
+        """The median gap between the last arrivals, seconds; None before there are enough."""
+        if len(self._arrivals) < FRESH_GAPS // 2:
+            return None
+        return float(np.median(np.diff(self._arrivals)))
+
+    def close(self, drop_waiting: bool = False) -> None:
+        self._slot.close(drop_waiting)
+
+    @property
+    def closed(self) -> bool:
+        return self._slot.closed
+
+
+FRESH_GAPS = 30  # arrival gaps in the frame interval's median
+FRESH_DUE = 1.2  # the next frame is waited for until this many intervals after the stale one
 
 
 class Overlapped:

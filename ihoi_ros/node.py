@@ -25,6 +25,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
+from ihoi_core.overlap import FrameQueue
 from ihoi_core.overlay import draw_overlay
 from ihoi_core.settings import build_pipeline
 from ihoi_core.types import CameraIntrinsics, InputError
@@ -37,7 +38,7 @@ from ihoi_ros.image_conversion import camera_info_to_intrinsics, image_to_rgb
 from ihoi_ros.interface import (OUTPUT_TOPICS, PARAMETER_SPECS, PARAMETERS, NodeSettings,
                                 ParameterSpec, camera_info_topic_for, parameter_problem)
 from ihoi_ros.result_messages import ResultMessages, result_messages
-from ihoi_ros.worker import FrameQueue, StageStats, ThrottledWarnings, window_summary
+from ihoi_ros.worker import StageStats, ThrottledWarnings, window_summary
 
 SHUTDOWN_TIMEOUT_S = 2.0  # the worker is joined within this on destroy_node()
 QOS_CHECK_PERIOD_S = 0.5  # qos auto: how often the image topic's publishers are looked up
