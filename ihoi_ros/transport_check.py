@@ -36,7 +36,7 @@ from pathlib import Path
 
 PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'  # Fast DDS 2.x reads its XML profiles from here
 PUBLISHERS = ('reliable', 'best_effort')
-NODES = ('best_effort', 'reliable')  # the node's image subscription
+NODES = ('best_effort', 'reliable', 'auto')  # the node's image subscription (its qos parameter)
 TRANSPORTS = ('raw', 'compressed')  # rgb8 Images, or jpeg CompressedImages on TOPIC/compressed
 TOPIC = '/transport_check/image'
 _COUNTERS = ('received', 'processed', 'dropped', 'bad', 'errors', 'lost')
@@ -60,7 +60,7 @@ class Case:
     width: int
     height: int
     publisher: str = 'best_effort'  # the publisher's reliability: reliable or best_effort
-    node: str = 'best_effort'  # the node's subscription reliability
+    node: str = 'best_effort'  # the node's qos parameter: best_effort, reliable or auto
     profile: bool = False  # the publisher process loads the large-data profile
     transport: str = 'raw'  # raw or compressed (jpeg, quality 90)
     frames: int = 20

@@ -21,10 +21,12 @@ LAUNCH_FILE = Path(__file__).resolve().parents[2] / 'launch' / 'ihoi.launch.py'
 @pytest.fixture(scope='module')
 def outcomes():
     """Best-effort 1280x720 with the large-data profile in the publisher, 1920x1080 without it
-    (Fast DDS defaults lose most such frames), and 1280x720 jpeg without it."""
+    (Fast DDS defaults lose most such frames), 1280x720 jpeg without it, and a reliable
+    1920x1080 publisher without it to the node's default qos (auto)."""
     cases = [Case(1280, 720, 'best_effort', profile=True, frames=20),
              Case(1920, 1080, 'best_effort', profile=False, frames=20),
-             Case(1280, 720, 'best_effort', profile=False, transport='compressed', frames=20)]
+             Case(1280, 720, 'best_effort', profile=False, transport='compressed', frames=20),
+             Case(1920, 1080, 'reliable', node='auto', profile=False, frames=20)]
     return run_cases(cases, node_profile=large_data_profile(), domain_id=DOMAIN_ID)
 
 
@@ -50,6 +52,12 @@ def test_a_best_effort_720p_jpeg_stream_reaches_the_node_without_the_profile(out
     outcome = outcomes[2]
     assert not outcome.error, outcome.error
     assert outcome.accounted >= 0.9, outcome  # a jpeg frame fits the default segment
+
+
+def test_a_reliable_1080p_publisher_reaches_the_default_qos_without_the_profile(outcomes):
+    outcome = outcomes[3]
+    assert not outcome.error, outcome.error
+    assert outcome.lost_unseen == 0 and outcome.accounted >= 0.9, outcome
 
 
 def test_frames_lost_in_transport_show_as_message_lost_events(outcomes):
