@@ -19,6 +19,7 @@ from ihoi_ros.interface import OUTPUT_TOPICS
 from ihoi_ros.cdr import exact_cdr, msgtype_of, serialize
 from ihoi_ros.demo import run_demo
 from ihoi_ros.make_demo_sequence import DEMO_SEQUENCE, SequenceConfig, write_sequence
+from ros_testing import read_both_ways
 
 REPO = Path(__file__).resolve().parents[2]
 SAMPLE_IMAGE = REPO / 'ihoi_core' / 'assets' / 'sample_hand.png'
@@ -47,21 +48,6 @@ class _LeftAndRight:
         result.objects = [HandObject(hand, ObjectMesh(hand.c_mesh_vertices + 0.01, FACES), 'ok')
                           for hand in result.hands]
         return result
-
-
-def read_both_ways(path: Path) -> dict[str, list]:
-    """topic -> [rclpy message]; fails on the first message that either reader rejects or on
-    which the two disagree (header stamp)."""
-    store, messages = jazzy_typestore(), {}
-    with Reader(path) as reader:
-        for connection, _, data in reader.messages():
-            strict = store.deserialize_cdr(data, connection.msgtype)  # raises on stray bytes
-            message = deserialize_message(bytes(data), message_class(connection.msgtype))
-            if hasattr(strict, 'header'):
-                assert (strict.header.stamp.sec, strict.header.stamp.nanosec) == \
-                    (message.header.stamp.sec, message.header.stamp.nanosec), connection.topic
-            messages.setdefault(connection.topic, []).append(message)
-    return messages
 
 
 def joint_state() -> JointState:

@@ -22,6 +22,7 @@ import pytest
 import trimesh
 
 from test_bag import SIZE, START_NS, _truncate, write_input_bag
+from ros_testing import read_both_ways
 from ihoi_core.table import COLUMNS, JOINTS, KEYPOINTS, NO_HAND, NOT_CHOSEN
 from ihoi_core.types import CameraIntrinsics, HandObject, HandResult, ObjectMesh, PipelineResult
 from ihoi_ros.bag_io import BagWriter
@@ -196,6 +197,11 @@ def test_three_bags_one_damaged_one_without_images_on_two_workers(tmp_path, ray_
                                                               f'{folder}/hand.ply')
             mesh = trimesh.load(output / row['object_mesh'], process=False)
             np.testing.assert_allclose(mesh.vertices, hand['c_keypoints'][:4] + 0.01, atol=1e-6)
+
+    # the good bags' output bags: every topic with rosbags' strict reader and with rclpy
+    for key, values in (('good', [0, 150, 250]), ('mcap', [120, 20])):
+        messages = read_both_ways(output / 'bags' / names[key] / 'bag')
+        assert len(messages['/ihoi_node/hand_joint_states']) == sum(v >= 100 for v in values)
 
     # the damaged bag: a no-hand row per frame before the damage, nothing lost
     kept = records[names['damaged']]['frames']
