@@ -6,14 +6,12 @@ import cv2
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
-from rosbags.rosbag2 import Reader
 from rosbags.serde import SerdeError
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from ihoi_core.image_io import read_image_rgb
 from ihoi_core.types import CameraIntrinsics, HandObject, HandResult, ObjectMesh, PipelineResult
 from ihoi_ros.bag_io import BagWriter, jazzy_typestore
-from ihoi_ros.bag_play import message_class
 from ihoi_ros.bag_process import BagProcessConfig, process_bag
 from ihoi_ros.interface import OUTPUT_TOPICS
 from ihoi_ros.cdr import exact_cdr, msgtype_of, serialize
