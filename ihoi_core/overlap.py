@@ -65,6 +65,9 @@ class HandOff:
         return self._closed
 
 
+FRESH_GAPS = 30  # arrival gaps in the frame interval's median
+FRESH_DUE = 1.2  # the next frame is waited for until this many intervals after the stale one
+
 
 class FrameQueue:
     """The node's input: the latest frame wins. With `fresh`, a frame that has waited more than
@@ -78,11 +81,13 @@ class FrameQueue:
         self._on_drop = on_drop
         self._clock = clock
         self._arrivals: deque[float] = deque(maxlen=FRESH_GAPS + 1)
+        self._arrivals_lock = threading.Lock()  # put and take run on different threads
 
     def put(self, item) -> None:
         """Queue a frame that arrives now."""
         now = self._clock()
-        self._arrivals.append(now)
+        with self._arrivals_lock:
+            self._arrivals.append(now)
         if self._slot.put((item, now)):
             self._on_drop()
 
@@ -92,9 +97,9 @@ class FrameQueue:
         interval_s = self.interval_s()
         if taken is None or not self.fresh or interval_s is None:
             return taken
-        arrived_s = taken[1]
-        wait_s = arrived_s + FRESH_DUE * interval_s - self._clock()
-        if self._clock() - arrived_s <= interval_s / 2 or wait_s <= 0:
+        arrived_s, now = taken[1], self._clock()
+        wait_s = arrived_s + FRESH_DUE * interval_s - now
+        if now - arrived_s <= interval_s / 2 or wait_s <= 0:
             return taken
         newer = self._slot.take(wait_s)
         if newer is None:
@@ -104,9 +109,11 @@ class FrameQueue:
 
     def interval_s(self) -> float | None:
         """The median gap between the last arrivals, seconds; None before there are enough."""
-        if len(self._arrivals) < FRESH_GAPS // 2:
+        with self._arrivals_lock:
+            arrivals = np.array(self._arrivals)
+        if len(arrivals) < FRESH_GAPS // 2:
             return None
-        return float(np.median(np.diff(self._arrivals)))
+        return float(np.median(np.diff(arrivals)))
 
     def close(self, drop_waiting: bool = False) -> None:
         self._slot.close(drop_waiting)
@@ -115,9 +122,6 @@ class FrameQueue:
     def closed(self) -> bool:
         return self._slot.closed
 
-
-FRESH_GAPS = 30  # arrival gaps in the frame interval's median
-FRESH_DUE = 1.2  # the next frame is waited for until this many intervals after the stale one
 
 
 class Overlapped:
