@@ -123,7 +123,6 @@ class FrameQueue:
         return self._slot.closed
 
 
-
 class Overlapped:
     """first(item) on the caller's thread, second(first's output) on a thread of its own.
 
