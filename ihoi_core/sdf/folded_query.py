@@ -97,7 +97,7 @@ class FoldedQuery:
     def fold(self, features: ImageFeatures, hand: HandCondition) -> 'FoldedHands':
         """The per-image-and-hand part of the query, computed once for all its points."""
         model, dec = self.model, self.model.decoder
-        dtype = hand.c_T_w.dtype
+        dtype = dec.layers[0].weight.dtype  # the points' too
         hidden = dec.cfg.hidden
         skip = dec.cfg.skip_layer
         c_R_w = hand.c_T_w[:, :3, :3].to(dtype)
