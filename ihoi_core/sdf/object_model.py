@@ -8,7 +8,6 @@ Left hands are reconstructed in their mirrored right-hand view (hand_view.py).
 from __future__ import annotations
 
 import functools
-
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
