@@ -74,8 +74,8 @@ OUTPUT_TOPICS = (
     Topic('object_mesh', _MARKER, 'object_marker', 'Object meshes, id k the object of hand k',
           others='other_object_markers'),
     Topic('hand_tracks', 'visualization_msgs/msg/MarkerArray', 'hand_tracks',
-          "Per hand, chosen first: a text Marker at its wrist, id = the hand's Marker id "
-          '(its track id), text = its side'),
+          "A text Marker per hand at its wrist, chosen first: id = the hand's Marker id "
+          '(track id), text = its side'),
     Topic('debug_image', 'sensor_msgs/msg/Image', 'debug_image',
           'The image with the fitted hands drawn over it (publish_debug_image)'),
 )
