@@ -203,8 +203,7 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     totals = []  # (time, {counter: total}) per diagnostics message of the node
-    node_windows = []  # (time, end-to-end median, p90 ms) per diagnostics window of the node
-    stage_windows = []  # (time, {stage: median ms}) per diagnostics window of the node
+    windows = []  # (time, {'<stage>_ms_median' / '_ms_p90': ms}) per latency window of the node
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -213,11 +212,9 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
                 totals.append((time.monotonic(), {c: int(values.get(f'{c}_total', 0))
                                                   for c in _COUNTERS}))
                 if 'end_to_end_ms_median' in values:  # the node's own: arrival to published
-                    node_windows.append((time.monotonic(), float(values['end_to_end_ms_median']),
-                                         float(values['end_to_end_ms_p90'])))
-                    stage_windows.append((time.monotonic(), {
-                        key[:-len('_ms_median')]: float(value) for key, value in values.items()
-                        if key.endswith('_ms_median')}))
+                    windows.append((time.monotonic(), {
+                        key: float(value) for key, value in values.items()
+                        if key.endswith(('_ms_median', '_ms_p90'))}))
 
     def spin_for(seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -267,19 +264,20 @@ def publish(case: Case, node_name: str, connect_timeout_s: float = 30.0,
         after = _settled(totals, last_s, spin_for, settle_timeout_s)
         counts = {c: after[c] - before[c] for c in _COUNTERS}
         latencies = [(answered_s[i] - sent_s[i]) * 1e3 for i in answered_s]
-        windows = [(m, p) for t, m, p in node_windows if start_s < t <= last_s]
-        stages = [medians for t, medians in stage_windows if start_s < t <= last_s]
+        streamed = [w for t, w in windows if start_s < t <= last_s]
+        stages = dict.fromkeys(key[:-len('_ms_median')] for w in streamed for key in w
+                               if key.endswith('_ms_median'))
+
+        def over_windows(key: str) -> float:  # the median of a window figure over the stream
+            return float(np.median([w[key] for w in streamed if key in w]))
         return {'sent': case.frames, 'received': counts['received'],
                 'processed': counts['processed'], 'dropped': counts['dropped'],
                 'lost_events': counts['lost'], 'answered': len(latencies),
                 **({'latency_ms_median': float(np.median(latencies)),
                     'latency_ms_p90': float(np.percentile(latencies, 90))} if latencies else {}),
-                **({'node_e2e_ms_median': float(np.median([m for m, _ in windows])),
-                    'node_e2e_ms_p90': float(np.median([p for _, p in windows]))}
-                   if windows else {}),
-                'node_stages_ms': {stage: float(np.median([w[stage] for w in stages
-                                                           if stage in w]))
-                                   for stage in dict.fromkeys(k for w in stages for k in w)}}
+                **({'node_e2e_ms_median': over_windows('end_to_end_ms_median'),
+                    'node_e2e_ms_p90': over_windows('end_to_end_ms_p90')} if streamed else {}),
+                'node_stages_ms': {stage: over_windows(f'{stage}_ms_median') for stage in stages}}
     finally:
         executor.shutdown()
         node.destroy_node()
