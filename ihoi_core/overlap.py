@@ -94,8 +94,10 @@ class FrameQueue:
     def take(self, timeout: float | None = None):
         """(item, arrival time), or None after `timeout` seconds or once closed."""
         taken = self._slot.take(timeout)
+        if taken is None or not self.fresh:
+            return taken
         interval_s = self.interval_s()
-        if taken is None or not self.fresh or interval_s is None:
+        if interval_s is None:
             return taken
         arrived_s, now = taken[1], self._clock()
         wait_s = arrived_s + FRESH_DUE * interval_s - now
