@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 from dataclasses import fields, replace
@@ -164,7 +165,7 @@ def cmd_bench(args) -> int:
         from ihoi_core.bench import run_stream
         for mode, f in run_stream(build_pipeline(args), args.image, rate_hz=args.stream_hz
                                   ).items():
-            age = '' if f['object_age_ms'] != f['object_age_ms'] else \
+            age = '' if math.isnan(f['object_age_ms']) else \
                 f", object shape {f['object_age_ms']:.0f} ms old"
             print(f"{mode:<12} {f['hz']:.1f} frames/s, end to end median {f['median_ms']:.0f} "
                   f"ms, p90 {f['p90_ms']:.0f} ms ({f['frames']} frames){age}")
