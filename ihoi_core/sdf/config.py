@@ -73,6 +73,10 @@ class AugmentConfig:
     # RGB models: the object of a MediaPipe-posed sample is scaled about the camera by the fit's
     # wrist depth over the true one, as the fit is: one image cannot tell the two apart.
     scale_mp_targets: bool = False
+    # Depth models: a MediaPipe-posed sample's fit is scaled about the camera to the true wrist's
+    # distance (times 1 + N(0, sigma)), as the depth placement puts it at run time.
+    place_mp_by_depth: bool = False
+    placement_sigma: float = 0.025  # relative distance error of the run-time depth placement
     articulation_sigma_rad: float = 0.08  # Gaussian noise on each true articulation parameter
     rotation_sigma_rad: float = 0.05  # Gaussian noise on the wrist rotation (axis-angle, per axis)
     translation_sigma_m: tuple[float, float, float] = (0.004, 0.004, 0.010)  # camera x, y, z

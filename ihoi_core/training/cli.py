@@ -35,6 +35,10 @@ def register(subparsers) -> None:
     t.add_argument('--depth-inputs', action='store_true',
                    help='the RGB-D variant: the network also reads the aligned depth '
                    '(ModelConfig.depth_inputs), trained with the sensor model and sometimes none')
+    t.add_argument('--place-mp-by-depth', action='store_true',
+                   help="with --depth-inputs: a MediaPipe-posed sample's fit is scaled about "
+                   "the camera to the true wrist's distance, as the depth placement puts it "
+                   '(AugmentConfig.place_mp_by_depth)')
     t.add_argument('--depth-absent-probability', type=float,
                    help='share of samples trained without depth, with --depth-inputs '
                    '(default AugmentConfig.depth_absent_probability)')
@@ -62,7 +66,8 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig]:
                          teacher=str(args.teacher or ''),
                          **{'augment.articulation_sigma_rad': args.articulation_jitter,
                             'augment.depth_absent_probability': args.depth_absent_probability,
-                            'augment.scale_mp_targets': args.scale_mp_targets or None})
+                            'augment.scale_mp_targets': args.scale_mp_targets or None,
+                            'augment.place_mp_by_depth': args.place_mp_by_depth or None})
     model_cfg = replace(ModelConfig(), conditioning=args.conditioning,
                         depth_inputs=args.depth_inputs)
     if args.decoder_hidden is not None:

@@ -150,6 +150,16 @@ def depth_ratio(true_c_T_w: np.ndarray, c_T_w: np.ndarray) -> float:
     return float(np.linalg.norm(c_T_w[:3, 3]) / max(np.linalg.norm(true_c_T_w[:3, 3]), 1e-6))
 
 
+def placed_by_depth(fit: Pose, true_c_T_w: np.ndarray, rng: np.random.Generator,
+                    sigma: float) -> Pose:
+    """A fit scaled about the camera centre (every projection stays) to the true wrist's
+    distance times 1 + N(0, sigma): where the run-time depth placement puts it."""
+    k = (1.0 + rng.normal(0.0, sigma)) / depth_ratio(true_c_T_w, fit.c_T_w)
+    c_T_w = np.array(fit.c_T_w, np.float64)
+    c_T_w[:3, 3] *= k
+    return Pose(fit.articulation, float(fit.scale) * k, c_T_w)
+
+
 def collate(crops: list[np.ndarray], crop_Ks: list[np.ndarray], n_points: list[np.ndarray],
             sdf_n: list[np.ndarray], poses: list[Pose],
             depth_crops: list[np.ndarray] | None = None) -> Batch:
@@ -196,21 +206,21 @@ def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random
     for i in indices:
         s = samples[i]
         true_pose = Pose(s.articulation, s.hand_scale, s.c_T_w)
-        camera_scale = 1.0
+        camera_scale, fitted = 1.0, False
         if augment is None:
             pose = true_pose
         elif s.mp_detected and rng.random() < augment.mp_pose_probability:
-            pose = Pose(s.mp_articulation, s.mp_hand_scale, s.mp_c_T_w)
+            pose, fitted = Pose(s.mp_articulation, s.mp_hand_scale, s.mp_c_T_w), True
             if augment.scale_mp_targets and not depth_inputs:
                 camera_scale = depth_ratio(s.c_T_w, s.mp_c_T_w)
         else:
             pose = perturb_pose(true_pose, rng, augment.articulation_sigma_rad,
                                 augment.rotation_sigma_rad,
                                 np.asarray(augment.translation_sigma_m), augment.scale_sigma)
-        chosen.append((s, pose, camera_scale))
-    all_uv = model_keypoints_uv([p for _, p, _ in chosen], [s.K for s, _, _ in chosen])
-    crops, Ks, pts, sdfs, depths = [], [], [], [], []
-    for (s, pose, camera_scale), uv in zip(chosen, all_uv):
+        chosen.append((s, pose, camera_scale, fitted))
+    all_uv = model_keypoints_uv([c[1] for c in chosen], [c[0].K for c in chosen])
+    crops, Ks, pts, sdfs, depths, poses = [], [], [], [], [], []
+    for (s, pose, camera_scale, fitted), uv in zip(chosen, all_uv):
         scale_factor, shift = 1.0, (0.0, 0.0)
         if augment is not None:
             jitter = augment.crop_scale_jitter
@@ -223,13 +233,15 @@ def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random
         pick = rng.choice(len(s.sdf_m), size=points_per_sample,
                           replace=len(s.sdf_m) < points_per_sample)
         n_true = s.n_points[pick].astype(np.float64)
-        pts.append(to_hand_frame(n_true, s.c_T_w, pose.c_T_w, camera_scale))
-        sdfs.append(s.sdf_m[pick].astype(np.float32) * np.float32(camera_scale / NORM_HALF_SIZE_M))
-        crops.append(crop)
-        Ks.append(crop_K)
         if depth_inputs:
             depth_m = sensed_depth(s, rng, augment, sensor)
             depths.append(np.zeros((crop_size, crop_size), np.float32) if depth_m is None
                           else crop_depth(depth_m, s.K, crop_K, crop_size))
-    return collate(crops, Ks, pts, sdfs, [p for _, p, _ in chosen],
-                   depths if depth_inputs else None)
+            if fitted and depth_m is not None and augment.place_mp_by_depth:
+                pose = placed_by_depth(pose, s.c_T_w, rng, augment.placement_sigma)
+        pts.append(to_hand_frame(n_true, s.c_T_w, pose.c_T_w, camera_scale))
+        sdfs.append(s.sdf_m[pick].astype(np.float32) * np.float32(camera_scale / NORM_HALF_SIZE_M))
+        crops.append(crop)
+        Ks.append(crop_K)
+        poses.append(pose)
+    return collate(crops, Ks, pts, sdfs, poses, depths if depth_inputs else None)

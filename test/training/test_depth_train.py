@@ -5,6 +5,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from ihoi_core.data.format import read_shard
@@ -79,9 +80,37 @@ def test_the_cli_flag_makes_a_depth_model():
                               '--depth-absent-probability', '0.4', '--init-weights', 'v1.pt'])
     model_cfg, cfg = configs_from_args(args)
     assert model_cfg.depth_inputs and cfg.augment.depth_absent_probability == 0.4
-    assert cfg.init_weights == 'v1.pt'
+    assert cfg.init_weights == 'v1.pt' and not cfg.augment.place_mp_by_depth
+    placed = configs_from_args(parser.parse_args(['train', 'data', '-o', 'out', '--depth-inputs',
+                                                  '--place-mp-by-depth']))[1]
+    assert placed.augment.place_mp_by_depth
     model_cfg, cfg = configs_from_args(parser.parse_args(['train', 'data', '-o', 'out']))
     assert model_cfg == ModelConfig() and cfg == TrainConfig()
+
+
+def test_fits_with_depth_are_placed_at_the_true_distance_and_keep_their_rays():
+    samples = load_compact(TINY_DATA, 'train', 256, np.random.default_rng(0), with_depth=True)
+    s = samples[0]
+    fit = s.c_T_w.copy()
+    fit[:3, 3] *= 1.15  # a fit 15% farther, as the 2D keypoints allow
+    samples = [replace(s, mp_detected=True, mp_c_T_w=fit, mp_articulation=s.articulation,
+                       mp_hand_scale=s.hand_scale)]
+    only_mp = replace(NO_JITTER, mp_pose_probability=1.0, depth_absent_probability=0.0,
+                      placement_sigma=0.0)
+    batches = [make_batch(samples, np.array([0]), np.random.default_rng(1), 64, 2.0, 32,
+                          replace(only_mp, place_mp_by_depth=flag), depth_inputs=True)
+               for flag in (False, True)]
+    c_T_w = [b.hand.c_T_w[0].double().numpy() for b in batches]
+    np.testing.assert_allclose(c_T_w[0][:3, 3], fit[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(c_T_w[1][:3, 3], s.c_T_w[:3, 3], atol=1e-6)  # at the truth
+    scale = [float(b.hand.scale[0]) for b in batches]
+    assert scale[1] == pytest.approx(scale[0] / 1.15, rel=1e-5)
+    np.testing.assert_array_equal(batches[0].depth.numpy(), batches[1].depth.numpy())
+    without_depth = make_batch(samples, np.array([0]), np.random.default_rng(1), 64, 2.0, 32,
+                               replace(only_mp, place_mp_by_depth=True,
+                                       depth_absent_probability=1.0), depth_inputs=True)
+    np.testing.assert_allclose(without_depth.hand.c_T_w[0, :3, 3].double().numpy(),
+                               fit[:3, 3], atol=1e-6)  # RGB-only at run time: the fit as it is
 
 
 def test_a_checkpoint_from_before_the_depth_option_resumes(tmp_path):
