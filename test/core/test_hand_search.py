@@ -22,7 +22,7 @@ def test_tiles_cover_the_image_with_overlap():
     for x0, y0, x1, y1 in boxes:
         covered[y0:y1, x0:x1] = True
     assert covered.all()
-    (ax0, _, ax1, _), (bx0, _, bx1, _) = boxes[0], boxes[1]
+    (ax0, _, ax1, _), (bx0, _, _, _) = boxes[0], boxes[1]
     assert ax1 - bx0 == pytest.approx(0.25 * (ax1 - ax0), abs=1)  # neighbours share a quarter
     assert tile_boxes(640, 480, 1, 0.25) == [(0, 0, 640, 480)]
 

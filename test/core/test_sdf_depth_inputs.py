@@ -15,7 +15,6 @@ from ihoi_core.sdf.depth_crop import crop_depth
 from ihoi_core.sdf.folded_query import FoldedQuery
 from ihoi_core.sdf.network import HandCondition, HandObjectSDF, observed_depth_inputs
 from ihoi_core.sdf.object_model import SDFObjectModel
-from ihoi_core.types import CameraIntrinsics
 from test_sdf_object_model import IMAGE, INTR, _hand
 
 SMALL = ModelConfig(EncoderConfig(crop_size=64, stem_channels=8, stage_channels=(8, 16, 16, 16),
