@@ -58,10 +58,8 @@ def condition_pose(sample: EvalSample, index: int, condition: str, noise: PoseNo
 def with_known_size(fit: Pose, scale: float) -> Pose:
     """The keypoint fit `fit` had it been given the hand's scale: the fit is scale-equivariant
     (the model keypoints scale with it, and scaling them and the translation together keeps
-    every projection), so only the translation changes, by scale / fit.scale."""
-    c_T_w = fit.c_T_w.copy()
-    c_T_w[:3, 3] *= scale / fit.scale
-    return Pose(fit.articulation, float(scale), c_T_w)
+    every projection), so it is the fit scaled about the camera by scale / fit.scale."""
+    return fit.scaled_about_camera(scale / fit.scale)
 
 
 def to_wrist(c_points: np.ndarray, c_T_w: np.ndarray) -> np.ndarray:

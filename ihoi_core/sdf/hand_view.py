@@ -28,6 +28,13 @@ class Pose:
     scale: float
     c_T_w: np.ndarray  # (4, 4)
 
+    def scaled_about_camera(self, k: float) -> 'Pose':
+        """The hand k times as large and as far from the camera centre: every projection of
+        its keypoints stays."""
+        c_T_w = np.array(self.c_T_w, np.float64)
+        c_T_w[:3, 3] *= k
+        return Pose(self.articulation, float(self.scale) * k, c_T_w)
+
 
 def model_keypoints_c(poses: list[Pose]) -> list[np.ndarray]:
     """(21, 3) camera-frame metres per pose: the hand model's keypoints (one FK call)."""

@@ -154,10 +154,8 @@ def placed_by_depth(fit: Pose, true_c_T_w: np.ndarray, rng: np.random.Generator,
                     sigma: float) -> Pose:
     """A fit scaled about the camera centre (every projection stays) to the true wrist's
     distance times 1 + N(0, sigma): where the run-time depth placement puts it."""
-    k = (1.0 + rng.normal(0.0, sigma)) / depth_ratio(true_c_T_w, fit.c_T_w)
-    c_T_w = np.array(fit.c_T_w, np.float64)
-    c_T_w[:3, 3] *= k
-    return Pose(fit.articulation, float(fit.scale) * k, c_T_w)
+    return fit.scaled_about_camera((1.0 + rng.normal(0.0, sigma))
+                                   / depth_ratio(true_c_T_w, fit.c_T_w))
 
 
 def collate(crops: list[np.ndarray], crop_Ks: list[np.ndarray], n_points: list[np.ndarray],
