@@ -152,6 +152,11 @@ def load_depths(data_dir: Path, split: str) -> list[tuple[np.ndarray, np.ndarray
             for path in split_shards(data_dir, split) for s in read_shard(path)]
 
 
+def with_background(depth_m: np.ndarray, background_m: float) -> np.ndarray:
+    """A render's clean depth with its empty background (0 or NaN) a wall at background_m."""
+    return np.where(depth_m > 0, depth_m, np.float32(background_m)).astype(np.float32)
+
+
 def summarize(records: list[dict], seed: int) -> dict:
     """{condition: {mode: figures}} plus the paired RGB-D minus RGB differences."""
     rng = np.random.default_rng(seed)
@@ -226,13 +231,18 @@ def markdown(summary: dict, header: str) -> str:
 
 def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, seed: int,
                   weights: Path | None = None, hands_only: bool = False,
-                  conditions: tuple[str, ...] = CONDITIONS + ('curve',), log=print) -> dict:
+                  conditions: tuple[str, ...] = CONDITIONS + ('curve',),
+                  background_m: float = 0.0, log=print) -> dict:
     """Score the split, write rgbd.json, rgbd.md and per_sample.json; returns the summary.
-    hands_only: the wrist alone (no object network: minutes for hundreds of samples)."""
+    hands_only: the wrist alone (no object network: minutes for hundreds of samples).
+    background_m > 0: the renders' empty background becomes a wall at that distance (a real
+    camera sees the room behind the hand), before the sensor model."""
     from ihoi_core.mediapipe_hands import DetectorConfig, MediaPipeHands
     from ihoi_core.sdf.object_model import SDFObjectModel
     samples = load_eval_samples(data_dir, split)
     depths = load_depths(data_dir, split)
+    if background_m > 0:
+        depths = [(with_background(depth, background_m), mask) for depth, mask in depths]
     if not samples:
         raise ValueError(f'split {split!r} of {data_dir} has no samples')
     noise = _noise_model(samples)
@@ -254,7 +264,8 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     out_dir.mkdir(parents=True, exist_ok=True)
     kind = 'hand placement' if hands_only else 'evaluation'
     header = (f'# RGB-D {kind}: {data_dir} split {split}, {len(keep)} samples, seed {seed}; '
-              f'sensor {sensor}; pose noise {noise.source}')
+              f'sensor {sensor}; pose noise {noise.source}'
+              + (f'; background: a wall at {background_m} m' if background_m > 0 else ''))
     (out_dir / 'rgbd.json').write_text(json.dumps({'data': str(data_dir), 'split': split,
                                                    'samples': len(keep), 'seed': seed,
                                                    'summary': summary}, indent=1))
@@ -331,6 +342,9 @@ def register(subparsers) -> None:
     p.add_argument('--conditions', default=','.join(CONDITIONS + ('curve',)),
                    help='comma-separated, of true, noise1, mediapipe and curve (the robustness '
                    'curve on the MediaPipe fits); default: all')
+    p.add_argument('--background-m', type=float, default=0.0,
+                   help='fill the renders\' empty background with a wall at this distance, '
+                   'metres, before the sensor model (0: no reading there, as rendered)')
     p.add_argument('--timing', type=int, metavar='REPEATS',
                    help='time the object stage with and without depth instead (REPEATS '
                    'alternating pairs on each of --max-samples samples); no report folder')
@@ -348,6 +362,6 @@ def _main(args) -> int:
     if unknown:
         raise SystemExit(f'ihoi eval-rgbd: unknown conditions {sorted(unknown)}')
     evaluate_rgbd(args.data, args.out, args.split, args.max_samples, args.seed, args.weights,
-                  args.hands_only, conditions)
+                  args.hands_only, conditions, args.background_m)
     print((args.out / 'rgbd.md').read_text())
     return 0

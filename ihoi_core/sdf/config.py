@@ -139,6 +139,10 @@ class InferenceConfig:
     # of the conditioning hand's surface (the nearest piece when none does); None keeps all.
     # Off: with noisy hands the pieces away from the hand are often real.
     max_gap_to_hand_m: float | None = None
+    # A depth model sees only the readings up to this far behind the wrist (None: all). It was
+    # trained on renders with nothing behind the hand, and a room's readings there cost it a
+    # fifth of its F@5 (docs/rgbd.md). The test-time depth fusion still gets every reading.
+    network_depth_behind_wrist_m: float | None = 0.25
 
 
 def replace_fields(config, **changes):

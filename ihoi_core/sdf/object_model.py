@@ -98,7 +98,11 @@ class SDFObjectModel:
         depth_t = None
         if self.model.cfg.depth_inputs and depth_m is not None:
             view_m = depth_m[:, ::-1] if mirrored else depth_m  # as right_hand_view's image
-            depth_t = torch.from_numpy(crop_depth(view_m, K, crop_K, enc.crop_size))[None, None]
+            depth_crop = crop_depth(view_m, K, crop_K, enc.crop_size)
+            behind = self.config.network_depth_behind_wrist_m
+            if behind is not None:
+                depth_crop[depth_crop > pose.c_T_w[2, 3] + behind] = 0.0
+            depth_t = torch.from_numpy(depth_crop)[None, None]
         with torch.no_grad():
             features = self.model.encode(image_t, torch.tensor(crop_K[None], dtype=torch.float32),
                                          depth_t, condition)

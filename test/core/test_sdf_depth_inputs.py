@@ -154,6 +154,25 @@ def test_object_model_gives_a_depth_model_the_frames_depth(tmp_path):
 
 
 
+def test_the_network_does_not_see_the_room_behind_the_hand(tmp_path):
+    from dataclasses import replace
+    from ihoi_core.sdf.config import InferenceConfig
+    path = tmp_path / 'w.pt'
+    save_atomic({'format': FORMAT, 'model_config': DEPTH.to_dict(),
+                 'state_dict': _away_from_init(HandObjectSDF(DEPTH)).state_dict()}, path)
+    hand = _hand()
+    wrist_z = float(hand.c_T_w[2, 3])
+    depth_m = np.full((INTR.height, INTR.width), 2.0, np.float32)  # a wall behind the hand
+    depth_m[:, 150:] = wrist_z + 0.05  # and an object near it
+    crops = {}
+    for behind in (0.25, None):
+        om = SDFObjectModel(path, replace(InferenceConfig(), network_depth_behind_wrist_m=behind))
+        crops[behind] = om.encode(IMAGE, INTR, hand, depth_m).features.depth_crop[0, 0].numpy()
+    assert set(np.unique(crops[None])) == {np.float32(2.0), np.float32(wrist_z + 0.05)}
+    assert set(np.unique(crops[0.25])) == {0.0, np.float32(wrist_z + 0.05)}
+    assert np.array_equal(crops[0.25] > 0, crops[None] < 1.0)
+
+
 def test_a_depth_run_started_from_rgb_weights_computes_the_rgb_model(tmp_path):
     from ihoi_core.sdf.checkpoint import WeightsError
     from ihoi_core.training.train import start_from

@@ -7,7 +7,7 @@ from sdf_fakes import K, fake_sample, write_fake_dataset
 
 from ihoi_core.data.format import write_shard
 from ihoi_core.depth_fit import DepthFitConfig
-from ihoi_core.evaluation.rgbd import evaluate_rgbd
+from ihoi_core.evaluation.rgbd import evaluate_rgbd, with_background
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.raster import mesh_depth
 from ihoi_core.types import CameraIntrinsics
@@ -39,3 +39,11 @@ def test_hands_only_places_the_true_hand_and_pulls_the_noisy_one_in(tmp_path):
     assert 'hand placement' in report and 'F@5' not in report
     records = json.loads((tmp_path / 'out' / 'per_sample.json').read_text())
     assert {r['condition'] for r in records} >= {'true', 'noise1'}
+
+
+def test_the_background_wall_fills_only_the_empty_pixels():
+    depth = np.array([[0.0, 0.4], [np.nan, 0.6]], np.float32)
+    walled = with_background(depth, 1.5)
+    assert walled.dtype == np.float32
+    assert np.array_equal(walled, np.array([[1.5, 0.4], [1.5, 0.6]], np.float32))
+    assert np.isnan(depth[1, 0])  # the stored depth is not changed
