@@ -232,17 +232,23 @@ def markdown(summary: dict, header: str) -> str:
 def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, seed: int,
                   weights: Path | None = None, hands_only: bool = False,
                   conditions: tuple[str, ...] = CONDITIONS + ('curve',),
-                  background_m: float = 0.0, log=print) -> dict:
+                  background_m: float = 0.0, background_behind_wrist_m: float = 0.0,
+                  log=print) -> dict:
     """Score the split, write rgbd.json, rgbd.md and per_sample.json; returns the summary.
     hands_only: the wrist alone (no object network: minutes for hundreds of samples).
     background_m > 0: the renders' empty background becomes a wall at that distance (a real
-    camera sees the room behind the hand), before the sensor model."""
+    camera sees the room behind the hand), before the sensor model; background_behind_wrist_m
+    > 0: a wall that far behind each sample's true wrist instead."""
     from ihoi_core.mediapipe_hands import DetectorConfig, MediaPipeHands
     from ihoi_core.sdf.object_model import SDFObjectModel
     samples = load_eval_samples(data_dir, split)
     depths = load_depths(data_dir, split)
     if background_m > 0:
         depths = [(with_background(depth, background_m), mask) for depth, mask in depths]
+    elif background_behind_wrist_m > 0:
+        depths = [(with_background(depth, float(sample.true_pose.c_T_w[2, 3])
+                                   + background_behind_wrist_m), mask)
+                  for sample, (depth, mask) in zip(samples, depths)]
     if not samples:
         raise ValueError(f'split {split!r} of {data_dir} has no samples')
     noise = _noise_model(samples)
@@ -265,7 +271,9 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     kind = 'hand placement' if hands_only else 'evaluation'
     header = (f'# RGB-D {kind}: {data_dir} split {split}, {len(keep)} samples, seed {seed}; '
               f'sensor {sensor}; pose noise {noise.source}'
-              + (f'; background: a wall at {background_m} m' if background_m > 0 else ''))
+              + (f'; background: a wall at {background_m} m' if background_m > 0 else '')
+              + (f'; background: a wall {background_behind_wrist_m} m behind the true wrist'
+                 if background_m <= 0 < background_behind_wrist_m else ''))
     (out_dir / 'rgbd.json').write_text(json.dumps({'data': str(data_dir), 'split': split,
                                                    'samples': len(keep), 'seed': seed,
                                                    'summary': summary}, indent=1))
@@ -345,6 +353,9 @@ def register(subparsers) -> None:
     p.add_argument('--background-m', type=float, default=0.0,
                    help='fill the renders\' empty background with a wall at this distance, '
                    'metres, before the sensor model (0: no reading there, as rendered)')
+    p.add_argument('--background-behind-wrist-m', type=float, default=0.0,
+                   help='instead, a wall this far behind each sample\'s true wrist (a table '
+                   'just behind the hand)')
     p.add_argument('--timing', type=int, metavar='REPEATS',
                    help='time the object stage with and without depth instead (REPEATS '
                    'alternating pairs on each of --max-samples samples); no report folder')
@@ -362,6 +373,7 @@ def _main(args) -> int:
     if unknown:
         raise SystemExit(f'ihoi eval-rgbd: unknown conditions {sorted(unknown)}')
     evaluate_rgbd(args.data, args.out, args.split, args.max_samples, args.seed, args.weights,
-                  args.hands_only, conditions, args.background_m)
+                  args.hands_only, conditions, args.background_m,
+                  args.background_behind_wrist_m)
     print((args.out / 'rgbd.md').read_text())
     return 0

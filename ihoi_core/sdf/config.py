@@ -87,6 +87,11 @@ class AugmentConfig:
     # Depth models only: the share of samples trained without depth (one network for RGB and
     # RGB-D); the others see the sensor model's reading (data/depth_sensor.py) of the clean depth.
     depth_absent_probability: float = 0.3
+    # Depth models only: the share of the samples with depth whose empty background becomes a
+    # plane (a wall, a table) U(*background_behind_m) behind the wrist, tilted up to 45 degrees
+    # per axis: a real camera sees the room behind the hand, the renders do not.
+    background_probability: float = 0.0
+    background_behind_m: tuple[float, float] = (0.05, 0.35)
 
 
 @dataclass(frozen=True)

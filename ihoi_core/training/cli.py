@@ -42,6 +42,10 @@ def register(subparsers) -> None:
     t.add_argument('--depth-absent-probability', type=float,
                    help='share of samples trained without depth, with --depth-inputs '
                    '(default AugmentConfig.depth_absent_probability)')
+    t.add_argument('--background-probability', type=float,
+                   help='with --depth-inputs: share of the depth samples whose empty background '
+                   'becomes a random wall or table behind the hand '
+                   '(default AugmentConfig.background_probability)')
     t.add_argument('--decoder-hidden', type=int,
                    help='width of the point decoder (default DecoderConfig.hidden); a narrower '
                    'one costs fewer multiply-adds per query point')
@@ -66,6 +70,7 @@ def configs_from_args(args) -> tuple[ModelConfig, TrainConfig]:
                          teacher=str(args.teacher or ''),
                          **{'augment.articulation_sigma_rad': args.articulation_jitter,
                             'augment.depth_absent_probability': args.depth_absent_probability,
+                            'augment.background_probability': args.background_probability,
                             'augment.scale_mp_targets': args.scale_mp_targets or None,
                             'augment.place_mp_by_depth': args.place_mp_by_depth or None})
     model_cfg = replace(ModelConfig(), conditioning=args.conditioning,

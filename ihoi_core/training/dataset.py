@@ -22,7 +22,7 @@ import torch
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.geometry import axis_angle_to_matrix_np, invert_transform
 from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth
-from ihoi_core.sdf.config import AugmentConfig
+from ihoi_core.sdf.config import AugmentConfig, InferenceConfig
 from ihoi_core.sdf.depth_crop import crop_depth
 from ihoi_core.sdf.hand_view import Pose, hand_crop, model_keypoints_uv
 from ihoi_core.sdf.network import HandCondition
@@ -50,6 +50,7 @@ class CompactSample:
 
 
 DEPTH_PNG_UNIT_M = 0.001  # the unit of CompactSample.depth_png
+NETWORK_DEPTH_BEHIND_WRIST_M = InferenceConfig().network_depth_behind_wrist_m
 
 
 def encode_depth_png(depth_m: np.ndarray) -> bytes:
@@ -182,7 +183,28 @@ def sensed_depth(s: CompactSample, rng: np.random.Generator, augment: AugmentCon
         return None
     if augment is not None and rng.random() < augment.depth_absent_probability:
         return None
-    return simulate_depth(decode_depth_png(s.depth_png), rng, sensor)
+    clean = decode_depth_png(s.depth_png)
+    if augment is not None and augment.background_probability > 0 and \
+            rng.random() < augment.background_probability:
+        clean = background_plane(clean, s.K, float(s.c_T_w[2, 3]), rng,
+                                 augment.background_behind_m)
+    return simulate_depth(clean, rng, sensor)
+
+
+def background_plane(depth_m: np.ndarray, K: np.ndarray, wrist_z: float,
+                     rng: np.random.Generator, behind: tuple[float, float]) -> np.ndarray:
+    """The clean depth (H, W) metres with its empty pixels (0) on a random plane: through
+    the optical axis at wrist_z + U(*behind), slopes U(-1, 1) per image axis, never nearer
+    than wrist_z + behind[0]."""
+    h, w = depth_m.shape
+    z0 = wrist_z + rng.uniform(*behind)
+    slope_x, slope_y = rng.uniform(-1.0, 1.0, 2)
+    x = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
+    y = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
+    # z - slope_x X - slope_y Y = z0 along the pixel rays (X = x z, Y = y z)
+    plane = z0 / np.maximum(1.0 - slope_x * x[None, :] - slope_y * y[:, None], 0.2)
+    plane = np.maximum(plane, wrist_z + behind[0])
+    return np.where(depth_m > 0, depth_m, plane).astype(np.float32)
 
 
 def _color_jitter(crop: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
@@ -233,10 +255,14 @@ def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random
         n_true = s.n_points[pick].astype(np.float64)
         if depth_inputs:
             depth_m = sensed_depth(s, rng, augment, sensor)
-            depths.append(np.zeros((crop_size, crop_size), np.float32) if depth_m is None
-                          else crop_depth(depth_m, s.K, crop_K, crop_size))
             if fitted and depth_m is not None and augment.place_mp_by_depth:
                 pose = placed_by_depth(pose, s.c_T_w, rng, augment.placement_sigma)
+            depth_crop = np.zeros((crop_size, crop_size), np.float32)
+            if depth_m is not None:
+                depth_crop = crop_depth(depth_m, s.K, crop_K, crop_size)
+                if NETWORK_DEPTH_BEHIND_WRIST_M is not None:  # as the object model at run time
+                    depth_crop[depth_crop > pose.c_T_w[2, 3] + NETWORK_DEPTH_BEHIND_WRIST_M] = 0
+            depths.append(depth_crop)
         pts.append(to_hand_frame(n_true, s.c_T_w, pose.c_T_w, camera_scale))
         sdfs.append(s.sdf_m[pick].astype(np.float32) * np.float32(camera_scale / NORM_HALF_SIZE_M))
         crops.append(crop)

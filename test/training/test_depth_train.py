@@ -14,7 +14,8 @@ from ihoi_core.sdf.config import (AugmentConfig, DecoderConfig, EncoderConfig, M
                                   TrainConfig)
 from ihoi_core.sdf.depth_crop import crop_depth
 from ihoi_core.training.cli import configs_from_args, register
-from ihoi_core.training.dataset import decode_depth_png, load_compact, make_batch
+from ihoi_core.training.dataset import (background_plane, decode_depth_png, load_compact,
+                                       make_batch)
 from ihoi_core.training.train import train
 
 TINY_DATA = Path(__file__).parents[1] / 'fixtures' / 'grasps_tiny'
@@ -57,6 +58,34 @@ def test_batches_carry_the_sensed_depth_or_none():
     assert 0 < (sensed > 0).sum() < (clean > 0).sum()
     both = (sensed > 0) & (clean > 0)
     assert 0 < np.abs(sensed[both] - clean[both]).mean() < 0.005
+
+
+
+def test_the_background_plane_fills_only_the_empty_pixels_with_a_plane():
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    depth = np.zeros((240, 320), np.float32)
+    depth[100:140, 140:180] = 0.5
+    for seed in range(5):
+        out = background_plane(depth, K, 0.45, np.random.default_rng(seed), (0.05, 0.35))
+        assert np.array_equal(out[100:140, 140:180], depth[100:140, 140:180])
+        assert out.min() >= 0.5 - 1e-6
+        v, u = np.nonzero((depth == 0) & (out > 0.5 + 1e-4))  # off the near clip: one plane
+        z = out[v, u].astype(np.float64)
+        X = np.stack([(u + 0.5 - 160) / 300 * z, (v + 0.5 - 120) / 300 * z, z, np.ones_like(z)], 1)
+        assert np.linalg.svd(X, compute_uv=False)[-1] / np.sqrt(len(z)) < 1e-4
+
+
+def test_background_readings_reach_the_network_only_near_the_hand():
+    samples = load_compact(TINY_DATA, 'train', 256, np.random.default_rng(0), with_depth=True)
+    ids = np.arange(len(samples))
+    batch = make_batch(samples, ids, np.random.default_rng(0), 64, 2.0, 32,
+                       replace(NO_JITTER, depth_absent_probability=0.0,
+                               background_probability=1.0), depth_inputs=True)
+    plain = make_batch(samples, ids, np.random.default_rng(0), 64, 2.0, 32,
+                       replace(NO_JITTER, depth_absent_probability=0.0), depth_inputs=True)
+    wrist_z = batch.hand.c_T_w[:, 2, 3][:, None, None, None]
+    assert (batch.depth > 0).sum() > (plain.depth > 0).sum()  # the plane shows
+    assert float((batch.depth - wrist_z)[batch.depth > 0].max()) <= 0.25 + 1e-6
 
 
 def test_a_short_depth_run_learns(tmp_path):
