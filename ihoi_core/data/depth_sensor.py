@@ -92,3 +92,10 @@ def simulate_depth(depth_m: np.ndarray, rng: np.random.Generator,
         out[valid] = np.round(out[valid] / config.unit_m) * config.unit_m
     out[out < 0] = 0.0
     return out.astype(np.float32)
+
+
+def with_background(depth_m: np.ndarray, background_m) -> np.ndarray:
+    """A render's clean depth (H, W) metres with its empty pixels (0 or NaN) at background_m: a
+    scalar (a wall facing the camera) or an (H, W) surface. The renders have no room behind
+    the hand; a real camera sees one."""
+    return np.where(depth_m > 0, depth_m, np.asarray(background_m, np.float32)).astype(np.float32)

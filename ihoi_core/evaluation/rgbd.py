@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth
+from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth, with_background
 from ihoi_core.data.format import read_shard
 from ihoi_core.depth_fit import DepthFitConfig, place_with_depth
 from ihoi_core.evaluation.eval_data import EvalSample, hand_result, load_eval_samples
@@ -152,11 +152,6 @@ def load_depths(data_dir: Path, split: str) -> list[tuple[np.ndarray, np.ndarray
             for path in split_shards(data_dir, split) for s in read_shard(path)]
 
 
-def with_background(depth_m: np.ndarray, background_m: float) -> np.ndarray:
-    """A render's clean depth with its empty background (0 or NaN) a wall at background_m."""
-    return np.where(depth_m > 0, depth_m, np.float32(background_m)).astype(np.float32)
-
-
 def summarize(records: list[dict], seed: int) -> dict:
     """{condition: {mode: figures}} plus the paired RGB-D minus RGB differences."""
     rng = np.random.default_rng(seed)
@@ -243,12 +238,11 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     from ihoi_core.sdf.object_model import SDFObjectModel
     samples = load_eval_samples(data_dir, split)
     depths = load_depths(data_dir, split)
+    background = ''
     if background_m > 0:
-        depths = [(with_background(depth, background_m), mask) for depth, mask in depths]
+        background = f'; background: a wall at {background_m} m'
     elif background_behind_wrist_m > 0:
-        depths = [(with_background(depth, float(sample.true_pose.c_T_w[2, 3])
-                                   + background_behind_wrist_m), mask)
-                  for sample, (depth, mask) in zip(samples, depths)]
+        background = f'; background: a wall {background_behind_wrist_m} m behind the true wrist'
     if not samples:
         raise ValueError(f'split {split!r} of {data_dir} has no samples')
     noise = _noise_model(samples)
@@ -261,7 +255,13 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     records = []
     bar = progress_bar(len(keep), 'sample')
     for i in keep:
-        records += sample_records(int(i), samples[i], *depths[i], model, detector, noise, seed,
+        depth, mask = depths[i]
+        if background_m > 0:
+            depth = with_background(depth, background_m)
+        elif background_behind_wrist_m > 0:
+            depth = with_background(depth, float(samples[i].true_pose.c_T_w[2, 3])
+                                    + background_behind_wrist_m)
+        records += sample_records(int(i), samples[i], depth, mask, model, detector, noise, seed,
                                   sensor, conditions)
         bar.update()
     bar.close()
@@ -270,10 +270,7 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     out_dir.mkdir(parents=True, exist_ok=True)
     kind = 'hand placement' if hands_only else 'evaluation'
     header = (f'# RGB-D {kind}: {data_dir} split {split}, {len(keep)} samples, seed {seed}; '
-              f'sensor {sensor}; pose noise {noise.source}'
-              + (f'; background: a wall at {background_m} m' if background_m > 0 else '')
-              + (f'; background: a wall {background_behind_wrist_m} m behind the true wrist'
-                 if background_m <= 0 < background_behind_wrist_m else ''))
+              f'sensor {sensor}; pose noise {noise.source}{background}')
     (out_dir / 'rgbd.json').write_text(json.dumps({'data': str(data_dir), 'split': split,
                                                    'samples': len(keep), 'seed': seed,
                                                    'summary': summary}, indent=1))

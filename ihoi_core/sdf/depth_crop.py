@@ -20,3 +20,12 @@ def crop_depth(depth_m: np.ndarray, K: np.ndarray, crop_K: np.ndarray,
     out = depth_m[np.clip(rows, 0, h - 1)[:, None], np.clip(cols, 0, w - 1)[None]]
     out = np.where(inside & np.isfinite(out) & (out > 0), out, 0.0)
     return out.astype(np.float32)
+
+
+def near_the_hand(depth_crop: np.ndarray, wrist_z: float, behind_m: float | None) -> np.ndarray:
+    """The crop (S, S) metres with the readings farther than wrist_z + behind_m set to 0 (no
+    reading), in place; behind_m None keeps them all. What a depth model is shown of the room
+    behind the hand (InferenceConfig.network_depth_behind_wrist_m)."""
+    if behind_m is not None:
+        depth_crop[depth_crop > wrist_z + behind_m] = 0.0
+    return depth_crop

@@ -20,7 +20,7 @@ from ihoi_core.sdf import SHIPPED_WEIGHTS
 from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.crop import project
-from ihoi_core.sdf.depth_crop import crop_depth
+from ihoi_core.sdf.depth_crop import crop_depth, near_the_hand
 from ihoi_core.sdf.depth_fusion import fuse_depth_into_grid
 from ihoi_core.sdf.folded_query import FoldedQuery
 from ihoi_core.sdf.hand_view import (MIRROR_WRIST, Pose, hand_crop, model_keypoints_c,
@@ -98,10 +98,8 @@ class SDFObjectModel:
         depth_t = None
         if self.model.cfg.depth_inputs and depth_m is not None:
             view_m = depth_m[:, ::-1] if mirrored else depth_m  # as right_hand_view's image
-            depth_crop = crop_depth(view_m, K, crop_K, enc.crop_size)
-            behind = self.config.network_depth_behind_wrist_m
-            if behind is not None:
-                depth_crop[depth_crop > pose.c_T_w[2, 3] + behind] = 0.0
+            depth_crop = near_the_hand(crop_depth(view_m, K, crop_K, enc.crop_size),
+                                       pose.c_T_w[2, 3], self.config.network_depth_behind_wrist_m)
             depth_t = torch.from_numpy(depth_crop)[None, None]
         with torch.no_grad():
             features = self.model.encode(image_t, torch.tensor(crop_K[None], dtype=torch.float32),

@@ -21,9 +21,9 @@ import torch
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.geometry import axis_angle_to_matrix_np, invert_transform
-from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth
+from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth, with_background
 from ihoi_core.sdf.config import AugmentConfig, InferenceConfig
-from ihoi_core.sdf.depth_crop import crop_depth
+from ihoi_core.sdf.depth_crop import crop_depth, near_the_hand
 from ihoi_core.sdf.hand_view import Pose, hand_crop, model_keypoints_uv
 from ihoi_core.sdf.network import HandCondition
 from ihoi_core.training.losses import Batch
@@ -50,6 +50,7 @@ class CompactSample:
 
 
 DEPTH_PNG_UNIT_M = 0.001  # the unit of CompactSample.depth_png
+# the object model's range at run time (object_model.py), in training too
 NETWORK_DEPTH_BEHIND_WRIST_M = InferenceConfig().network_depth_behind_wrist_m
 
 
@@ -203,8 +204,7 @@ def background_plane(depth_m: np.ndarray, K: np.ndarray, wrist_z: float,
     y = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
     # z - slope_x X - slope_y Y = z0 along the pixel rays (X = x z, Y = y z)
     plane = z0 / np.maximum(1.0 - slope_x * x[None, :] - slope_y * y[:, None], 0.2)
-    plane = np.maximum(plane, wrist_z + behind[0])
-    return np.where(depth_m > 0, depth_m, plane).astype(np.float32)
+    return with_background(depth_m, np.maximum(plane, wrist_z + behind[0]))
 
 
 def _color_jitter(crop: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
@@ -257,12 +257,9 @@ def make_batch(samples: list[CompactSample], indices: np.ndarray, rng: np.random
             depth_m = sensed_depth(s, rng, augment, sensor)
             if fitted and depth_m is not None and augment.place_mp_by_depth:
                 pose = placed_by_depth(pose, s.c_T_w, rng, augment.placement_sigma)
-            depth_crop = np.zeros((crop_size, crop_size), np.float32)
-            if depth_m is not None:
-                depth_crop = crop_depth(depth_m, s.K, crop_K, crop_size)
-                if NETWORK_DEPTH_BEHIND_WRIST_M is not None:  # as the object model at run time
-                    depth_crop[depth_crop > pose.c_T_w[2, 3] + NETWORK_DEPTH_BEHIND_WRIST_M] = 0
-            depths.append(depth_crop)
+            depths.append(np.zeros((crop_size, crop_size), np.float32) if depth_m is None
+                          else near_the_hand(crop_depth(depth_m, s.K, crop_K, crop_size),
+                                             pose.c_T_w[2, 3], NETWORK_DEPTH_BEHIND_WRIST_M))
         pts.append(to_hand_frame(n_true, s.c_T_w, pose.c_T_w, camera_scale))
         sdfs.append(s.sdf_m[pick].astype(np.float32) * np.float32(camera_scale / NORM_HALF_SIZE_M))
         crops.append(crop)

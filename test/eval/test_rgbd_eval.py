@@ -5,9 +5,10 @@ from dataclasses import replace
 import numpy as np
 from sdf_fakes import K, fake_sample, write_fake_dataset
 
+from ihoi_core.data.depth_sensor import with_background
 from ihoi_core.data.format import write_shard
 from ihoi_core.depth_fit import DepthFitConfig
-from ihoi_core.evaluation.rgbd import evaluate_rgbd, with_background
+from ihoi_core.evaluation.rgbd import evaluate_rgbd
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.raster import mesh_depth
 from ihoi_core.types import CameraIntrinsics
