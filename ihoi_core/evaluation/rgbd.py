@@ -224,6 +224,17 @@ def markdown(summary: dict, header: str) -> str:
     return '\n'.join(lines) + '\n'
 
 
+def with_room(depth_m: np.ndarray, wrist_z_m: float, background_m: float = 0.0,
+              behind_wrist_m: float = 0.0) -> np.ndarray:
+    """A render's depth with the eval's room: a wall at background_m, else one behind_wrist_m
+    behind the wrist (wrist_z_m, camera frame); as it is when both are 0."""
+    if background_m > 0:
+        return with_background(depth_m, background_m)
+    if behind_wrist_m > 0:
+        return with_background(depth_m, wrist_z_m + behind_wrist_m)
+    return depth_m
+
+
 def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, seed: int,
                   weights: Path | None = None, hands_only: bool = False,
                   conditions: tuple[str, ...] = CONDITIONS + ('curve',),
@@ -256,11 +267,8 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     bar = progress_bar(len(keep), 'sample')
     for i in keep:
         depth, mask = depths[i]
-        if background_m > 0:
-            depth = with_background(depth, background_m)
-        elif background_behind_wrist_m > 0:
-            depth = with_background(depth, float(samples[i].true_pose.c_T_w[2, 3])
-                                    + background_behind_wrist_m)
+        depth = with_room(depth, float(samples[i].true_pose.c_T_w[2, 3]), background_m,
+                          background_behind_wrist_m)
         records += sample_records(int(i), samples[i], depth, mask, model, detector, noise, seed,
                                   sensor, conditions)
         bar.update()

@@ -8,7 +8,7 @@ from sdf_fakes import K, fake_sample, write_fake_dataset
 from ihoi_core.data.depth_sensor import with_background
 from ihoi_core.data.format import write_shard
 from ihoi_core.depth_fit import DepthFitConfig
-from ihoi_core.evaluation.rgbd import evaluate_rgbd
+from ihoi_core.evaluation.rgbd import evaluate_rgbd, with_room
 from ihoi_core.hand_mesh import hand_mesh
 from ihoi_core.raster import mesh_depth
 from ihoi_core.types import CameraIntrinsics
@@ -48,3 +48,13 @@ def test_the_background_wall_fills_only_the_empty_pixels():
     assert walled.dtype == np.float32
     assert np.array_equal(walled, np.array([[1.5, 0.4], [1.5, 0.6]], np.float32))
     assert np.isnan(depth[1, 0])  # the stored depth is not changed
+
+
+def test_the_wall_behind_the_wrist_follows_each_wrist():
+    depth = np.array([[0.0, 0.4], [np.nan, 0.6]], np.float32)
+    for wrist_z in (0.35, 0.8):
+        walled = with_room(depth, wrist_z, behind_wrist_m=0.2)
+        assert np.allclose(walled[[0, 1], [0, 0]], wrist_z + 0.2)
+        assert np.array_equal(walled[:, 1], depth[:, 1])
+    assert np.allclose(with_room(depth, 0.8, 1.5, 0.2)[1, 0], 1.5)  # a fixed wall wins
+    assert with_room(depth, 0.8) is depth
