@@ -265,6 +265,9 @@ def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], s
         if 'true' in conditions:  # the shapes themselves, without the pose error
             write_contact_sheet(samples, meshes, out_dir / f'contact_sheet_{split}_true_pose.png',
                                 'true')
+        if 'mediapipe' in conditions:  # on the hands a user gets
+            write_contact_sheet(samples, meshes, out_dir / f'contact_sheet_{split}_mediapipe.png',
+                                'mediapipe')
     (out_dir / 'report.json').write_text(json.dumps(report, indent=1))
     (out_dir / 'per_sample.json').write_text(json.dumps(per_sample))
     write_markdown(report, out_dir / 'report.md')

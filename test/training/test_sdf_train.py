@@ -111,14 +111,14 @@ def test_evaluation_writes_the_report(fake_data, tmp_path):
     from ihoi_core.sdf.object_model import SDFObjectModel
     torch.manual_seed(0)
     models = {'ours': SDFObjectModel(model=HandObjectSDF(SMALL))}
-    report = evaluate(fake_data, tmp_path, models, ['test'], ['true', 'noise1'], 2, seed=0,
-                      contact_sheet_samples=1, log=lambda *a: None)
+    report = evaluate(fake_data, tmp_path, models, ['test'], ['true', 'noise1', 'mediapipe'], 2,
+                      seed=0, contact_sheet_samples=1, log=lambda *a: None)
     res = report['splits']['test']['results']
-    assert set(res) == {'true', 'noise1'}
+    assert set(res) == {'true', 'noise1', 'mediapipe'}
     assert res['true']['primitive']['f10']['mean'] > 0  # the ellipsoid sits near the sphere
     assert 0.0 <= res['true']['ours']['no_mesh_rate'] <= 1.0
     for name in ('report.json', 'report.md', 'robustness.png', 'contact_sheet_test.png',
-                 'contact_sheet_test_true_pose.png'):
+                 'contact_sheet_test_true_pose.png', 'contact_sheet_test_mediapipe.png'):
         assert (tmp_path / name).stat().st_size > 0
 
 
