@@ -261,7 +261,8 @@ def evaluate(data_dir: Path, out_dir: Path, models: dict[str, SDFObjectModel], s
             'num_families': len({s.family for s in samples}), 'noise_model': asdict(noise),
             'results': summarize(records, seed)}
         per_sample[split] = records
-        write_contact_sheet(samples, meshes, out_dir / f'contact_sheet_{split}.png')
+        if 'noise1' in conditions:  # the pose error at the fit's own size
+            write_contact_sheet(samples, meshes, out_dir / f'contact_sheet_{split}.png')
         if 'true' in conditions:  # the shapes themselves, without the pose error
             write_contact_sheet(samples, meshes, out_dir / f'contact_sheet_{split}_true_pose.png',
                                 'true')

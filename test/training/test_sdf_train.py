@@ -120,6 +120,10 @@ def test_evaluation_writes_the_report(fake_data, tmp_path):
     for name in ('report.json', 'report.md', 'robustness.png', 'contact_sheet_test.png',
                  'contact_sheet_test_true_pose.png', 'contact_sheet_test_mediapipe.png'):
         assert (tmp_path / name).stat().st_size > 0
+    evaluate(fake_data, tmp_path / 'true', models, ['test'], ['true'], 1, seed=0,
+             contact_sheet_samples=1, log=lambda *a: None)
+    assert (tmp_path / 'true' / 'contact_sheet_test_true_pose.png').exists()
+    assert not (tmp_path / 'true' / 'contact_sheet_test.png').exists()  # no copy of the above
 
 
 def test_contact_sheet_samples_are_spread_over_the_split():
