@@ -224,27 +224,40 @@ def markdown(summary: dict, header: str) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def with_room(depth_m: np.ndarray, wrist_z_m: float, background_m: float = 0.0,
-              behind_wrist_m: float = 0.0) -> np.ndarray:
-    """A render's depth with the eval's room: a wall at background_m, else one behind_wrist_m
-    behind the wrist (wrist_z_m, camera frame); as it is when both are 0."""
+def with_room(depth_m: np.ndarray, c_wrist_m: np.ndarray, K: np.ndarray,
+              background_m: float = 0.0, behind_wrist_m: float = 0.0, slope: float = 0.0,
+              angle: float = 0.0) -> np.ndarray:
+    """A render's depth with the eval's room: a wall at background_m, else a plane
+    behind_wrist_m behind the wrist (c_wrist_m, camera frame) that tilts by `slope` (its depth
+    grows by slope per metre sideways, towards the image direction `angle`: a table top seen at
+    an angle), never nearer than the wrist plus min(behind_wrist_m, 5 cm); as it is when both
+    distances are 0."""
     if background_m > 0:
         return with_background(depth_m, background_m)
-    if behind_wrist_m > 0:
-        return with_background(depth_m, wrist_z_m + behind_wrist_m)
-    return depth_m
+    if behind_wrist_m <= 0:
+        return depth_m
+    x, y, z = (float(c) for c in c_wrist_m)
+    h, w = depth_m.shape
+    gx, gy = slope * np.cos(angle), slope * np.sin(angle)
+    ray_x = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
+    ray_y = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
+    # z = z_w + behind + gx (X - x) + gy (Y - y), along each pixel's ray (X, Y) = (ray_x, ray_y) z
+    plane = (z + behind_wrist_m - gx * x - gy * y) / np.maximum(
+        1.0 - gx * ray_x[None, :] - gy * ray_y[:, None], 0.2)
+    return with_background(depth_m, np.maximum(plane, z + min(behind_wrist_m, 0.05)))
 
 
 def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, seed: int,
                   weights: Path | None = None, hands_only: bool = False,
                   conditions: tuple[str, ...] = CONDITIONS + ('curve',),
                   background_m: float = 0.0, background_behind_wrist_m: float = 0.0,
-                  log=print) -> dict:
+                  background_slope: float = 0.0, log=print) -> dict:
     """Score the split, write rgbd.json, rgbd.md and per_sample.json; returns the summary.
     hands_only: the wrist alone (no object network: minutes for hundreds of samples).
     background_m > 0: the renders' empty background becomes a wall at that distance (a real
     camera sees the room behind the hand), before the sensor model; background_behind_wrist_m
-    > 0: a wall that far behind each sample's true wrist instead."""
+    > 0: a wall that far behind each sample's true wrist instead, tilted by background_slope
+    towards a random image direction per sample (with_room)."""
     from ihoi_core.mediapipe_hands import DetectorConfig, MediaPipeHands
     from ihoi_core.sdf.object_model import SDFObjectModel
     samples = load_eval_samples(data_dir, split)
@@ -254,6 +267,8 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
         background = f'; background: a wall at {background_m} m'
     elif background_behind_wrist_m > 0:
         background = f'; background: a wall {background_behind_wrist_m} m behind the true wrist'
+        if background_slope:
+            background += f', tilted by {background_slope} m/m in a random direction'
     if not samples:
         raise ValueError(f'split {split!r} of {data_dir} has no samples')
     noise = _noise_model(samples)
@@ -267,8 +282,9 @@ def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, s
     bar = progress_bar(len(keep), 'sample')
     for i in keep:
         depth, mask = depths[i]
-        depth = with_room(depth, float(samples[i].true_pose.c_T_w[2, 3]), background_m,
-                          background_behind_wrist_m)
+        angle = np.random.default_rng([seed, int(i), 11]).uniform(0.0, 2.0 * np.pi)
+        depth = with_room(depth, samples[i].true_pose.c_T_w[:3, 3], samples[i].K, background_m,
+                          background_behind_wrist_m, background_slope, angle)
         records += sample_records(int(i), samples[i], depth, mask, model, detector, noise, seed,
                                   sensor, conditions)
         bar.update()
@@ -361,6 +377,9 @@ def register(subparsers) -> None:
     p.add_argument('--background-behind-wrist-m', type=float, default=0.0,
                    help='instead, a wall this far behind each sample\'s true wrist (a table '
                    'just behind the hand)')
+    p.add_argument('--background-slope', type=float, default=0.0,
+                   help='tilt that wall by this much depth per metre sideways, towards a random '
+                   'direction per sample (1: 45 degrees, a table top seen at an angle)')
     p.add_argument('--timing', type=int, metavar='REPEATS',
                    help='time the object stage with and without depth instead (REPEATS '
                    'alternating pairs on each of --max-samples samples); no report folder')
@@ -379,6 +398,6 @@ def _main(args) -> int:
         raise SystemExit(f'ihoi eval-rgbd: unknown conditions {sorted(unknown)}')
     evaluate_rgbd(args.data, args.out, args.split, args.max_samples, args.seed, args.weights,
                   args.hands_only, conditions, args.background_m,
-                  args.background_behind_wrist_m)
+                  args.background_behind_wrist_m, args.background_slope)
     print((args.out / 'rgbd.md').read_text())
     return 0

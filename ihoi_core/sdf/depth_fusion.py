@@ -15,8 +15,9 @@ the grid's box, on the fingers' side of the wrist (the forearm is not in the han
   each near reading goes to the nearer of the two Gaussians (chromaticity and brightness).
   Without the colour image, or with too few of either, the near readings farther than
   `hand_margin_m` are the object's.
-The unseen side stays the network's. Readings of other surfaces inside the box (a table top)
-count as object too: a known limitation.
+A wall or table top behind the hand is found first (`background_plane`, RANSAC) and its readings
+are not the object's; they still carve the free space in front of them. The unseen side stays
+the network's. Other surfaces inside the box count as object too: a known limitation.
 """
 from __future__ import annotations
 
@@ -42,6 +43,15 @@ class DepthFusionConfig:
     sure_hand_m: float = 0.004  # readings this near the mesh show the skin's colour
     hand_margin_m: float = 0.01  # without colour: readings this near the mesh are the hand's
     min_colour_samples: int = 30  # fewer skin or object readings: no colour model
+    background_planes: bool = True  # drop the readings of walls or table tops behind the hand
+    max_planes: int = 2  # a table and the wall behind it
+    plane_tolerance_m: float = 0.004  # a reading this near the plane is the plane's (plus:)
+    plane_tolerance_per_m2: float = 0.018  # x z^2: 3 sigma of a D435's noise at depth z
+    plane_min_share: float = 0.2  # a plane holds this share of the box's readings left
+    plane_min_cover_each: float = 0.1  # and reads on this share of the pixels around the box
+    plane_min_cover: float = 0.5  # the planes together on this share of them
+    plane_hand_clearance_m: float = 0.015  # the hand's median height above a plane, camera side
+    plane_hypotheses: int = 64  # RANSAC's
 
 
 def _box_corners_c(c_T_w: np.ndarray, mirrored: bool) -> np.ndarray:
@@ -84,22 +94,78 @@ def _nearer_to_first(x: np.ndarray, first: np.ndarray, second: np.ndarray) -> np
     return nll(first) < nll(second)
 
 
-def object_readings(depth_m: np.ndarray, intrinsics: CameraIntrinsics, c_T_w: np.ndarray,
-                    mirrored: bool, c_hand_vertices: np.ndarray,
-                    image_rgb: np.ndarray | None, config: DepthFusionConfig) -> np.ndarray:
-    """(H, W) bool: the readings that are the object's (module doc). c_T_w: the hand's
-    camera-from-wrist (of the mirrored frame for a left hand)."""
+def background_readings(depth_m: np.ndarray, intrinsics: CameraIntrinsics, c_T_w: np.ndarray,
+                        mirrored: bool, c_hand_vertices: np.ndarray,
+                        config: DepthFusionConfig = DepthFusionConfig()) -> np.ndarray | None:
+    """(H, W) bool: the readings on up to config.max_planes walls or table tops behind the hand
+    (background_plane, one after the other), in the box's pixels and a frame around them half
+    the box's size wide (the network's crop reaches there too), or None when there is none,
+    when together they read on less than plane_min_cover of the pixels around the box (a held
+    object's own face ends, the room goes on), or when config.background_planes is off."""
+    if not config.background_planes:
+        return None
     rows, cols = _box_pixels(c_T_w, mirrored, intrinsics)
+    box = depth_m[rows, cols].astype(np.float64)
+    outer_rows, outer_cols = _around(rows, cols, depth_m.shape)
+    c_around, around_pixels = _readings_around(depth_m, intrinsics, rows, cols)
+    outer = depth_m[outer_rows, outer_cols].astype(np.float64)
+    ray_x = (np.arange(outer_cols.start, outer_cols.stop) - intrinsics.cx) / intrinsics.fx
+    ray_y = (np.arange(outer_rows.start, outer_rows.stop) - intrinsics.cy) / intrinsics.fy
+    in_box = (slice(rows.start - outer_rows.start, rows.stop - outer_rows.start),
+              slice(cols.start - outer_cols.start, cols.stop - outer_cols.start))
+    on_planes = np.zeros(outer.shape, bool)
+    covered = 0  # pixels around the box on the planes found
+    rng = np.random.default_rng(0)
+    for _ in range(config.max_planes):
+        readings = np.flatnonzero((box > 0) & ~on_planes[in_box])
+        if len(readings) < 100:
+            break
+        pick = readings[rng.integers(len(readings), size=1000)]
+        v, u = np.divmod(pick, box.shape[1])
+        c_sample = intrinsics.back_project(u + cols.start, v + rows.start, box.flat[pick])
+        plane = background_plane(c_sample, c_around, around_pixels, c_hand_vertices, config)
+        if plane is None:
+            break
+        normal, offset = plane
+        height = outer * (normal[0] * ray_x[None, :] + normal[1] * ray_y[:, None] + normal[2]) \
+            + offset
+        on_planes |= (outer > 0) & (np.abs(height) < _plane_tolerance(outer, config))
+        off_plane = np.abs(c_around @ normal + offset) >= _plane_tolerance(c_around[:, 2], config)
+        covered += int((~off_plane).sum())
+        c_around = c_around[off_plane]
+    if not on_planes.any() or covered < config.plane_min_cover * around_pixels:
+        return None
+    mask = np.zeros(depth_m.shape, bool)
+    mask[outer_rows, outer_cols] = on_planes
+    return mask
+
+
+def _box_readings(depth_m: np.ndarray, intrinsics: CameraIntrinsics, rows: slice, cols: slice
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pixel rows and columns of the readings in the box's pixels, and their (N, 3)
+    camera-frame points."""
     v, u = np.nonzero(depth_m[rows, cols] > 0)
     v, u = v + rows.start, u + cols.start
-    z = depth_m[v, u].astype(np.float64)
-    c_points = intrinsics.back_project(u, v, z)
+    return v, u, intrinsics.back_project(u, v, depth_m[v, u].astype(np.float64))
+
+
+def object_readings(depth_m: np.ndarray, intrinsics: CameraIntrinsics, c_T_w: np.ndarray,
+                    mirrored: bool, c_hand_vertices: np.ndarray,
+                    image_rgb: np.ndarray | None, config: DepthFusionConfig,
+                    background: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) bool: the readings that are the object's (module doc). c_T_w: the hand's
+    camera-from-wrist (of the mirrored frame for a left hand); background: the
+    background_readings mask, which are not the object's."""
+    rows, cols = _box_pixels(c_T_w, mirrored, intrinsics)
+    v, u, c_points = _box_readings(depth_m, intrinsics, rows, cols)
     w_T_c = np.linalg.inv(c_T_w)
     w_points = c_points @ w_T_c[:3, :3].T + w_T_c[:3, 3]
     if mirrored:
         w_points = w_points @ MIRROR_WRIST
     keep = ((np.abs((w_points - NORM_CENTER_W) / NORM_HALF_SIZE_M) <= 1.0).all(1)
             & (w_points[:, 0] > config.arm_plane_m))
+    if background is not None:
+        keep &= ~background[v, u]
     v, u, c_points = v[keep], u[keep], c_points[keep]
     distance, _ = cKDTree(c_hand_vertices).query(c_points,
                                                  distance_upper_bound=config.near_hand_m)
@@ -113,6 +179,68 @@ def object_readings(depth_m: np.ndarray, intrinsics: CameraIntrinsics, c_T_w: np
     mask = np.zeros(depth_m.shape, bool)
     mask[v[is_object], u[is_object]] = True
     return mask
+
+
+def background_plane(c_points: np.ndarray, c_around: np.ndarray, around_pixels: int,
+                     c_hand_vertices: np.ndarray, config: DepthFusionConfig
+                     ) -> tuple[np.ndarray, float] | None:
+    """The plane (unit normal, offset: n . x + offset = 0, the camera on its positive side) of a
+    wall or table top behind the hand, or None. c_points (N, 3): a sample of the box's readings.
+    It is the RANSAC plane with the most of them, if it holds plane_min_share of them, reads
+    on plane_min_cover_each of the around_pixels pixels around the box (c_around: their
+    readings), and has the hand clear of it on the camera's side."""
+    if len(c_points) < 100 or around_pixels == 0 or len(c_hand_vertices) == 0 or \
+            len(c_around) < config.plane_min_cover_each * around_pixels:
+        return None  # around_pixels 0: the box fills the image, nothing tells a wall
+    rng = np.random.default_rng(0)
+    a, b, c = (c_points[rng.integers(len(c_points), size=config.plane_hypotheses)]
+               for _ in range(3))
+    normals = np.cross(b - a, c - a)
+    length = np.linalg.norm(normals, axis=1)
+    normals, a = normals[length > 1e-9] / length[length > 1e-9, None], a[length > 1e-9]
+    if len(normals) == 0:
+        return None
+    offsets = -(normals * a).sum(1)
+    hits = np.abs(c_points @ normals.T + offsets) < _plane_tolerance(c_points[:, 2:], config)
+    best = int(hits.sum(0).argmax())
+    if hits[:, best].sum() < config.plane_min_share * len(c_points):
+        return None
+    inliers = c_points[hits[:, best]]
+    centroid = inliers.mean(0)  # least squares on the inliers: the covariance's least axis
+    normal = np.linalg.eigh(np.cov((inliers - centroid).T))[1][:, 0]
+    offset = -float(normal @ centroid)
+    if offset < 0:
+        normal, offset = -normal, -offset
+    around = np.abs(c_around @ normal + offset) < _plane_tolerance(c_around[:, 2], config)
+    if around.sum() < config.plane_min_cover_each * around_pixels or \
+            np.median(c_hand_vertices @ normal + offset) < config.plane_hand_clearance_m:
+        return None
+    return normal, offset
+
+
+def _plane_tolerance(z_m: np.ndarray, config: DepthFusionConfig) -> np.ndarray:
+    """Metres, the shape of z_m: how far from a plane its readings at depths z_m may lie."""
+    return config.plane_tolerance_m + config.plane_tolerance_per_m2 * z_m ** 2
+
+
+def _around(rows: slice, cols: slice, shape: tuple[int, int]) -> tuple[slice, slice]:
+    """The box's pixels grown by half their size on every side, clipped to the image."""
+    dv, du = (rows.stop - rows.start) // 2, (cols.stop - cols.start) // 2
+    return (slice(max(rows.start - dv, 0), min(rows.stop + dv, shape[0])),
+            slice(max(cols.start - du, 0), min(cols.stop + du, shape[1])))
+
+
+def _readings_around(depth_m: np.ndarray, intrinsics: CameraIntrinsics, rows: slice,
+                     cols: slice, stride: int = 4) -> tuple[np.ndarray, int]:
+    """The (N, 3) camera-frame readings on every stride-th pixel of a frame around the box's
+    pixels, half the box's size wide (clipped to the image), and the number of those pixels."""
+    outer_rows, outer_cols = _around(rows, cols, depth_m.shape)
+    v, u = np.mgrid[outer_rows.start:outer_rows.stop:stride,
+                    outer_cols.start:outer_cols.stop:stride]
+    around = ~((v >= rows.start) & (v < rows.stop) & (u >= cols.start) & (u < cols.stop))
+    v, u = v[around], u[around]
+    z = depth_m[v, u].astype(np.float64)
+    return intrinsics.back_project(u[z > 0], v[z > 0], z[z > 0]), len(z)
 
 
 def fuse_depth(c_x: np.ndarray, c_y: np.ndarray, c_z: np.ndarray, sdf_m: np.ndarray,
@@ -149,12 +277,14 @@ def fuse_depth(c_x: np.ndarray, c_y: np.ndarray, c_z: np.ndarray, sdf_m: np.ndar
 def fuse_depth_into_grid(grid: np.ndarray, c_T_w: np.ndarray, mirrored: bool,
                          depth_m: np.ndarray, intrinsics: CameraIntrinsics,
                          c_hand_vertices: np.ndarray, image_rgb: np.ndarray | None = None,
-                         config: DepthFusionConfig = DepthFusionConfig()) -> np.ndarray:
+                         config: DepthFusionConfig = DepthFusionConfig(),
+                         background: np.ndarray | None = None) -> np.ndarray:
     """The meshing grid (normalized frame, indexed [x, y, z], normalized units) with the depth
     fused in. c_T_w: the hand's camera-from-wrist (of the mirrored frame for a left hand);
-    image_rgb: the colour image, which tells skin from object next to the fingers."""
+    image_rgb: the colour image, which tells skin from object next to the fingers;
+    background: the background_readings mask (not the object's; they still carve)."""
     is_object = object_readings(depth_m, intrinsics, c_T_w, mirrored, c_hand_vertices,
-                                image_rgb, config)
+                                image_rgb, config, background)
     # the grid's camera coordinates, one axis at a time: c = sum_k c_R_w[:, k] w_k + c_t_w
     w_axes = [grid_axis(grid.shape[k]).astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W[k]
               for k in range(3)]

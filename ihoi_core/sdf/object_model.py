@@ -21,7 +21,7 @@ from ihoi_core.sdf.checkpoint import load_model
 from ihoi_core.sdf.config import InferenceConfig
 from ihoi_core.sdf.crop import project
 from ihoi_core.sdf.depth_crop import crop_depth, near_the_hand
-from ihoi_core.sdf.depth_fusion import fuse_depth_into_grid
+from ihoi_core.sdf.depth_fusion import background_readings, fuse_depth_into_grid
 from ihoi_core.sdf.folded_query import FoldedQuery
 from ihoi_core.sdf.hand_view import (MIRROR_WRIST, Pose, hand_crop, model_keypoints_c,
                                      right_hand_pose, right_hand_view)
@@ -169,7 +169,8 @@ class SDFObjectModel:
             grid, _ = update_grid(self.sdf_function(encoded), previous.grid, cfg.chunk_size)
             if grid is None:
                 grid = self._sparse_grid(encoded)
-            grid = self._with_depth(grid, encoded, hand, intrinsics, depth_m, image_rgb)
+            grid = self._with_depth(grid, encoded, hand, intrinsics, depth_m, image_rgb,
+                                    self._background(depth_m, intrinsics, hand))
         else:
             grid, encoded, status = self.predict_grid(image_rgb, intrinsics, hand, depth_m)
             if grid is None:
@@ -185,13 +186,25 @@ class SDFObjectModel:
         """The predicted SDF on the meshing grid over the hand's normalized box (right-hand
         view; normalized units), without meshing it: (grid, encoding, 'ok'), or None, None and
         the reason. The video layer fuses these grids and meshes the fused one."""
+        background = self._background(depth_m, intrinsics, hand)
+        network_depth = depth_m if background is None else np.where(background, 0.0, depth_m)
         try:
-            encoded = self.encode(image_rgb, intrinsics, hand, depth_m)
+            encoded = self.encode(image_rgb, intrinsics, hand, network_depth)
         except HandTooCloseError as error:
             return None, None, str(error)
         grid = self._with_depth(self._sparse_grid(encoded), encoded, hand, intrinsics, depth_m,
-                                image_rgb)
+                                image_rgb, background)
         return grid, encoded, 'ok'
+
+    @staticmethod
+    def _background(depth_m: np.ndarray | None, intrinsics: CameraIntrinsics,
+                    hand: HandResult) -> np.ndarray | None:
+        """The readings of a wall or table top behind the hand (depth_fusion.py), or None:
+        the network does not read them and the fusion does not take them for the object."""
+        if depth_m is None or len(hand.c_mesh_vertices) == 0:
+            return None
+        return background_readings(depth_m, intrinsics, np.asarray(hand.c_T_w, np.float64),
+                                   hand.handedness == 'left', hand.c_mesh_vertices)
 
     def _sparse_grid(self, encoded: EncodedHand) -> np.ndarray:
         cfg = self.config
@@ -206,12 +219,13 @@ class SDFObjectModel:
     @staticmethod
     def _with_depth(grid: np.ndarray, encoded: EncodedHand, hand: HandResult,
                     intrinsics: CameraIntrinsics, depth_m: np.ndarray | None,
-                    image_rgb: np.ndarray) -> np.ndarray:
+                    image_rgb: np.ndarray, background: np.ndarray | None) -> np.ndarray:
         """The observed surface onto the grid (depth_fusion.py), when there is depth."""
         if depth_m is None:
             return grid
         return fuse_depth_into_grid(grid, np.asarray(hand.c_T_w, np.float64), encoded.mirrored,
-                                    depth_m, intrinsics, hand.c_mesh_vertices, image_rgb)
+                                    depth_m, intrinsics, hand.c_mesh_vertices, image_rgb,
+                                    background=background)
 
 
 def grid_mesh(grid: np.ndarray, hand: HandResult, mirrored: bool,

@@ -3,7 +3,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
-from ihoi_core.sdf.depth_fusion import DepthFusionConfig, fuse_depth_into_grid, object_readings
+from ihoi_core.sdf.depth_fusion import (DepthFusionConfig, _around, _box_pixels,
+                                        background_readings, fuse_depth_into_grid,
+                                        object_readings)
 from ihoi_core.sdf.meshing import grid_axis, marching_cubes
 from ihoi_core.types import CameraIntrinsics
 
@@ -86,3 +88,65 @@ def test_colour_tells_the_object_from_the_fingers_next_to_it():
     assert not coloured[240, 407] and coloured[240, 411] and coloured[240, 415]  # by colour
     assert not plain[240, 407] and not plain[240, 411] and plain[240, 415]  # by distance
     assert coloured[240, 450] and plain[240, 450] and not coloured[240, 380]
+
+
+def _hand_cloud(z):
+    """Stand-in hand vertices: a 6 x 4 cm patch at depth z beside the ball."""
+    x, y = np.meshgrid(np.linspace(-0.04, 0.02, 13), np.linspace(-0.02, 0.02, 9))
+    return np.stack([x.ravel(), y.ravel(), np.full(x.size, z)], 1)
+
+
+def test_a_wall_behind_the_hand_is_carved_not_fused_as_the_object():
+    ball = _sphere_depth()
+    wall_z = C_T_W[2, 3] + 0.06  # inside the box, 6 cm behind the wrist and 2 cm behind the ball
+    depth = np.where(ball > 0, ball, np.float32(wall_z))
+    hand = _hand_cloud(C_T_W[2, 3])
+    background = background_readings(depth, INTR, C_T_W, False, hand)
+    assert background is not None
+    assert not background[ball > 0].any()
+    rows, cols = _box_pixels(C_T_W, False, INTR)
+    assert background[rows, cols][ball[rows, cols] == 0].mean() > 0.99
+    outer_rows, outer_cols = _around(rows, cols, depth.shape)  # the box and a frame around it
+    assert background[outer_rows, outer_cols][ball[outer_rows, outer_cols] == 0].mean() > 0.99
+    assert outer_cols.start > 0 and not background[:, :outer_cols.start].any()
+    config = DepthFusionConfig()
+    is_object = object_readings(depth, INTR, C_T_W, False, hand, None, config, background)
+    assert is_object[ball > 0].mean() > 0.95 and not is_object[background].any()
+    predicted = _sphere_grid(C_CENTRE)
+    fused = fuse_depth_into_grid(predicted, C_T_W, False, depth, INTR, hand,
+                                 background=background)
+    verts, _ = marching_cubes(fused)
+    c_verts = verts * NORM_HALF_SIZE_M + NORM_CENTER_W + C_T_W[:3, 3]
+    assert np.abs(c_verts[:, 2] - wall_z).min() > 0.01  # no surface on the wall
+    assert np.median(np.abs(np.linalg.norm(c_verts - C_CENTRE, axis=1) - RADIUS)) < 0.002
+
+
+def test_a_held_flat_face_that_ends_near_the_box_stays_the_object():
+    """A book's face 2 cm behind the fingers: a plane too, but it does not go on around the
+    box as a wall or a table top does."""
+    depth = np.zeros((INTR.height, INTR.width), np.float32)
+    depth[200:300, 300:420] = C_T_W[2, 3] - 0.02
+    hand = _hand_cloud(C_T_W[2, 3] - 0.05)
+    assert background_readings(depth, INTR, C_T_W, False, hand) is None
+    off = DepthFusionConfig(background_planes=False)
+    assert background_readings(np.full_like(depth, 0.56), INTR, C_T_W, False, hand, off) is None
+
+
+def test_a_table_and_the_wall_behind_it_are_found_together():
+    """Neither plane alone reads on half the pixels around the box (a band without readings
+    lies between them); the two together do."""
+    ball = _sphere_depth()
+    v = np.arange(INTR.height, dtype=np.float32)[:, None] + np.zeros((1, INTR.width), np.float32)
+    wall_z = np.float32(C_T_W[2, 3] + 0.06)
+    table = wall_z / (1.0 + 0.5 * (v - 300) / INTR.fy)  # tilted towards the camera below
+    room = np.where(v < 150, wall_z, np.where(v >= 300, table, 0.0))
+    depth = np.where(ball > 0, ball, room).astype(np.float32)
+    hand = _hand_cloud(C_T_W[2, 3])
+    background = background_readings(depth, INTR, C_T_W, False, hand)
+    rows, cols = _box_pixels(C_T_W, False, INTR)
+    room_in_box = np.zeros(depth.shape, bool)
+    room_in_box[rows, cols] = (ball[rows, cols] == 0) & (room[rows, cols] > 0)
+    assert background is not None and not background[ball > 0].any()
+    assert background[room_in_box].mean() > 0.99
+    one = DepthFusionConfig(max_planes=1)
+    assert background_readings(depth, INTR, C_T_W, False, hand, one) is None

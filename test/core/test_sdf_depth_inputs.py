@@ -173,6 +173,28 @@ def test_the_network_does_not_see_the_room_behind_the_hand(tmp_path):
     assert np.array_equal(crops[0.25] > 0, crops[None] < 1.0)
 
 
+def test_a_wall_just_behind_the_hand_reaches_neither_the_network_nor_the_object(tmp_path):
+    from dataclasses import replace
+    path = tmp_path / 'w.pt'
+    save_atomic({'format': FORMAT, 'model_config': DEPTH.to_dict(),
+                 'state_dict': _away_from_init(HandObjectSDF(DEPTH)).state_dict()}, path)
+    hand = _hand()
+    wrist = np.asarray(hand.c_T_w)[:3, 3]
+    cloud = wrist + np.random.default_rng(0).uniform(-0.03, 0.03, (200, 3))  # the hand's mesh
+    hand = replace(hand, c_mesh_vertices=cloud)
+    depth_m = np.full((INTR.height, INTR.width), wrist[2] + 0.1, np.float32)  # a wall behind
+    om = SDFObjectModel(path)
+    seen = []
+    encode = om.encode
+    om.encode = lambda *args: seen.append(args[3]) or encode(*args)
+    walled, _, status = om.predict_grid(IMAGE, INTR, hand, depth_m)
+    assert status == 'ok' and len(seen) == 1
+    assert seen[0].max() == 0.0  # every reading is the wall's: none is left for the network
+    empty, _, _ = om.predict_grid(IMAGE, INTR, hand, np.zeros_like(depth_m))
+    # the wall only carves the free space in front of it: no object surface is added
+    assert not ((walled < 0) & (empty >= 0)).any()
+
+
 def test_a_depth_run_started_from_rgb_weights_computes_the_rgb_model(tmp_path):
     from ihoi_core.sdf.checkpoint import WeightsError
     from ihoi_core.training.train import start_from

@@ -53,8 +53,26 @@ def test_the_background_wall_fills_only_the_empty_pixels():
 def test_the_wall_behind_the_wrist_follows_each_wrist():
     depth = np.array([[0.0, 0.4], [np.nan, 0.6]], np.float32)
     for wrist_z in (0.35, 0.8):
-        walled = with_room(depth, wrist_z, behind_wrist_m=0.2)
+        walled = with_room(depth, np.array([0.0, 0.0, wrist_z]), K, behind_wrist_m=0.2)
         assert np.allclose(walled[[0, 1], [0, 0]], wrist_z + 0.2)
         assert np.array_equal(walled[:, 1], depth[:, 1])
-    assert np.allclose(with_room(depth, 0.8, 1.5, 0.2)[1, 0], 1.5)  # a fixed wall wins
-    assert with_room(depth, 0.8) is depth
+    wrist = np.array([0.0, 0.0, 0.8])
+    assert np.allclose(with_room(depth, wrist, K, 1.5, 0.2)[1, 0], 1.5)  # a fixed wall wins
+    assert with_room(depth, wrist, K) is depth
+
+
+def test_a_tilted_wall_is_a_plane_through_the_point_behind_the_wrist():
+    size = 64
+    depth = np.zeros((size, size), np.float32)
+    c_wrist = np.array([0.03, -0.02, 0.5])
+    k = K * [[size / 256], [size / 256], [1]]
+    walled = with_room(depth, c_wrist, k, 0.0, 0.15, slope=0.5, angle=0.3)
+    v, u = np.mgrid[0:size, 0:size]
+    z = walled.astype(np.float64)
+    points = np.stack([(u + 0.5 - k[0, 2]) / k[0, 0] * z, (v + 0.5 - k[1, 2]) / k[1, 1] * z, z],
+                      -1).reshape(-1, 3)
+    free = (z > c_wrist[2] + 0.05 + 1e-4).reshape(-1)  # where the clamp does not hold
+    grad = 0.5 * np.array([np.cos(0.3), np.sin(0.3)])
+    expected = c_wrist[2] + 0.15 + (points[:, :2] - c_wrist[:2]) @ grad
+    assert free.mean() > 0.5
+    np.testing.assert_allclose(points[free, 2], expected[free], atol=1e-5)
