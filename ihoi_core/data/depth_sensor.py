@@ -94,6 +94,19 @@ def simulate_depth(depth_m: np.ndarray, rng: np.random.Generator,
     return out.astype(np.float32)
 
 
+def plane_depth(shape: tuple[int, int], K: np.ndarray, c_point: np.ndarray, slope_x: float,
+                slope_y: float) -> np.ndarray:
+    """(H, W) metres: the depth at each pixel centre of the plane through c_point (camera
+    frame) whose depth grows by slope_x (slope_y) per metre along the camera's x (y); rays
+    that meet it far away or not at all are held at 5x the point's depth."""
+    h, w = shape
+    x = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
+    y = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
+    # z - slope_x X - slope_y Y = z0 along the pixel rays (X = x z, Y = y z)
+    z0 = c_point[2] - slope_x * c_point[0] - slope_y * c_point[1]
+    return z0 / np.maximum(1.0 - slope_x * x[None, :] - slope_y * y[:, None], 0.2)
+
+
 def with_background(depth_m: np.ndarray, background_m) -> np.ndarray:
     """A render's clean depth (H, W) metres with its empty pixels (0 or NaN) at background_m: a
     scalar (a wall facing the camera) or an (H, W) surface. The renders have no room behind

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth, with_background
+from ihoi_core.data.depth_sensor import (DepthSensorConfig, plane_depth, simulate_depth,
+                                         with_background)
 from ihoi_core.data.format import read_shard
 from ihoi_core.depth_fit import DepthFitConfig, place_with_depth
 from ihoi_core.evaluation.eval_data import EvalSample, hand_result, load_eval_samples
@@ -236,15 +237,9 @@ def with_room(depth_m: np.ndarray, c_wrist_m: np.ndarray, K: np.ndarray,
         return with_background(depth_m, background_m)
     if behind_wrist_m <= 0:
         return depth_m
-    x, y, z = (float(c) for c in c_wrist_m)
-    h, w = depth_m.shape
-    gx, gy = slope * np.cos(angle), slope * np.sin(angle)
-    ray_x = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
-    ray_y = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
-    # z = z_w + behind + gx (X - x) + gy (Y - y), along each pixel's ray (X, Y) = (ray_x, ray_y) z
-    plane = (z + behind_wrist_m - gx * x - gy * y) / np.maximum(
-        1.0 - gx * ray_x[None, :] - gy * ray_y[:, None], 0.2)
-    return with_background(depth_m, np.maximum(plane, z + min(behind_wrist_m, 0.05)))
+    c_behind = np.asarray(c_wrist_m, np.float64) + [0.0, 0.0, behind_wrist_m]
+    plane = plane_depth(depth_m.shape, K, c_behind, slope * np.cos(angle), slope * np.sin(angle))
+    return with_background(depth_m, np.maximum(plane, c_wrist_m[2] + min(behind_wrist_m, 0.05)))
 
 
 def evaluate_rgbd(data_dir: Path, out_dir: Path, split: str, max_samples: int, seed: int,

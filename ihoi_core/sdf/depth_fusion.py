@@ -107,7 +107,8 @@ def background_readings(depth_m: np.ndarray, intrinsics: CameraIntrinsics, c_T_w
     rows, cols = _box_pixels(c_T_w, mirrored, intrinsics)
     box = depth_m[rows, cols].astype(np.float64)
     outer_rows, outer_cols = _around(rows, cols, depth_m.shape)
-    c_around, around_pixels = _readings_around(depth_m, intrinsics, rows, cols)
+    c_around, around_pixels = _readings_around(depth_m, intrinsics, rows, cols, outer_rows,
+                                               outer_cols)
     outer = depth_m[outer_rows, outer_cols].astype(np.float64)
     ray_x = (np.arange(outer_cols.start, outer_cols.stop) - intrinsics.cx) / intrinsics.fx
     ray_y = (np.arange(outer_rows.start, outer_rows.stop) - intrinsics.cy) / intrinsics.fy
@@ -231,10 +232,10 @@ def _around(rows: slice, cols: slice, shape: tuple[int, int]) -> tuple[slice, sl
 
 
 def _readings_around(depth_m: np.ndarray, intrinsics: CameraIntrinsics, rows: slice,
-                     cols: slice, stride: int = 4) -> tuple[np.ndarray, int]:
-    """The (N, 3) camera-frame readings on every stride-th pixel of a frame around the box's
-    pixels, half the box's size wide (clipped to the image), and the number of those pixels."""
-    outer_rows, outer_cols = _around(rows, cols, depth_m.shape)
+                     cols: slice, outer_rows: slice, outer_cols: slice, stride: int = 4
+                     ) -> tuple[np.ndarray, int]:
+    """The (N, 3) camera-frame readings on every stride-th pixel of the outer rectangle (_around)
+    outside the box's pixels, and the number of those pixels."""
     v, u = np.mgrid[outer_rows.start:outer_rows.stop:stride,
                     outer_cols.start:outer_cols.stop:stride]
     around = ~((v >= rows.start) & (v < rows.stop) & (u >= cols.start) & (u < cols.stop))

@@ -21,7 +21,8 @@ import torch
 
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.geometry import axis_angle_to_matrix_np, invert_transform
-from ihoi_core.data.depth_sensor import DepthSensorConfig, simulate_depth, with_background
+from ihoi_core.data.depth_sensor import (DepthSensorConfig, plane_depth, simulate_depth,
+                                         with_background)
 from ihoi_core.sdf.config import AugmentConfig, InferenceConfig
 from ihoi_core.sdf.depth_crop import crop_depth, near_the_hand
 from ihoi_core.sdf.hand_view import Pose, hand_crop, model_keypoints_uv
@@ -197,13 +198,9 @@ def background_plane(depth_m: np.ndarray, K: np.ndarray, wrist_z: float,
     """The clean depth (H, W) metres with its empty pixels (0) on a random plane: through
     the optical axis at wrist_z + U(*behind), slopes U(-1, 1) per image axis, never nearer
     than wrist_z + behind[0]."""
-    h, w = depth_m.shape
     z0 = wrist_z + rng.uniform(*behind)
     slope_x, slope_y = rng.uniform(-1.0, 1.0, 2)
-    x = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
-    y = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
-    # z - slope_x X - slope_y Y = z0 along the pixel rays (X = x z, Y = y z)
-    plane = z0 / np.maximum(1.0 - slope_x * x[None, :] - slope_y * y[:, None], 0.2)
+    plane = plane_depth(depth_m.shape, K, np.array([0.0, 0.0, z0]), slope_x, slope_y)
     return with_background(depth_m, np.maximum(plane, wrist_z + behind[0]))
 
 
