@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ihoi_core.fusion import METHODS, FusionConfig
 from ihoi_core.sdf.config import replace_fields
 
 
@@ -78,6 +79,8 @@ def register(subparsers) -> None:
     v.add_argument('--no-fusion', action='store_true', help='per-frame objects only')
     v.add_argument('--mesh-every', type=int, default=None,
                    help='mesh the fused grid every N frames (object_async meshes every run: 1)')
+    v.add_argument('--fusion-method', choices=METHODS, default=None,
+                   help=f"how a grasp's grids are fused (default {FusionConfig.method!r})")
     v.set_defaults(func=_eval_video)
     from ihoi_core.evaluation.rgbd import register as register_rgbd
     register_rgbd(subparsers)
@@ -235,15 +238,16 @@ def _eval_video(args) -> int:
     checkpoint = args.checkpoint if args.checkpoint is not None else \
         ('rgbd' if args.depth else '')
     video_config = settings.video_config()
-    if args.mesh_every is not None:
-        video_config = replace(video_config,
-                               fusion=replace(video_config.fusion, mesh_every=args.mesh_every))
+    fusion = {key: value for key, value in (('mesh_every', args.mesh_every),
+                                            ('method', args.fusion_method)) if value is not None}
+    video_config = replace(video_config, fusion=replace(video_config.fusion, **fusion))
     report = evaluate_sequences(args.sequences, video_config, checkpoint, depth=args.depth)
     report['settings'] = {'smoothing_min_cutoff_hz': settings.smoothing_min_cutoff_hz,
                           'smoothing_beta': settings.smoothing_beta,
                           'fuse_object': settings.fuse_object, 'depth': args.depth,
                           'checkpoint': checkpoint,
-                          'mesh_every': video_config.fusion.mesh_every}
+                          'mesh_every': video_config.fusion.mesh_every,
+                          'fusion_method': video_config.fusion.method}
     print(format_report(report))
     if args.out:
         write_report(report, args.out)
