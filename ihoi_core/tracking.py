@@ -1,7 +1,8 @@
 """Hand tracks across the frames of one camera stream: stable ids for the hands a frame finds.
 
 Each frame's hands are matched to the tracks by the mean distance of their 2D keypoints to the
-track's keypoints predicted at constant velocity, in units of the track's box size, plus a
+track's keypoints predicted at constant velocity, in units of the larger of the two box sizes
+(MediaPipe's keypoints sometimes collapse onto a part of the hand for a frame), plus a
 penalty for a different side; pairs beyond the motion gate (wider for each frame a track was not
 seen, e.g. hidden behind the other hand) are never matched (Hungarian assignment on that cost).
 A track not seen for up to `keep_lost_s` can also take back a hand with its id, with a wider
@@ -67,11 +68,11 @@ class Assignment:
 
 def keypoint_cost(track: Track, hand: HandResult, side_penalty: float,
                   track_keypoints: np.ndarray | None = None) -> float:
-    """Mean 2D keypoint distance (to track_keypoints, default the last seen ones) in the
-    track's box sizes, plus the side penalty."""
+    """Mean 2D keypoint distance (to track_keypoints, default the last seen ones) in box
+    sizes (the larger of the track's and the hand's), plus the side penalty."""
     reference = track.keypoints_2d if track_keypoints is None else track_keypoints
     motion = np.linalg.norm(hand.keypoints_2d - reference, axis=1).mean()
-    cost = float(motion / max(track.box_size_px, 1.0))
+    cost = float(motion / max(track.box_size_px, hand.box_size_px, 1.0))
     return cost + (side_penalty if hand.handedness != track.handedness else 0.0)
 
 

@@ -7,8 +7,8 @@ from ihoi_core.types import HandResult
 _TEMPLATE = np.random.default_rng(0).uniform(-40.0, 40.0, (21, 2))  # a hand box of ~80 px
 
 
-def _hand(side: str, centre_px, score: float = 0.95) -> HandResult:
-    keypoints = _TEMPLATE + np.asarray(centre_px, float)
+def _hand(side: str, centre_px, score: float = 0.95, size: float = 1.0) -> HandResult:
+    keypoints = size * _TEMPLATE + np.asarray(centre_px, float)
     return HandResult(side, score, np.zeros((15, 3)), 1.0, np.eye(4), keypoints,
                       np.zeros((21, 3)), 0.0, np.zeros((0, 3)), np.zeros((0, 3), np.int32))
 
@@ -74,6 +74,16 @@ def test_a_jump_beyond_the_gate_is_a_new_track():
     # The right hand jumps 4 boxes in one frame while the left one stays: the right hand is new.
     out = tracker.update([_hand('right', (420.0, 200.0)), _hand('left', (500.0, 200.0))], 0.033)
     assert out.track_ids == [2, 1]
+
+
+def test_a_fit_that_shrinks_for_a_frame_keeps_its_id():
+    tracker = HandTracker()
+    for k in range(5):
+        assert tracker.update([_hand('right', (200.0, 200.0))], k / 30.0).track_ids == [0]
+    # MediaPipe's keypoints collapse to a quarter of the hand, with the side flipped, and come
+    # back: the motion is measured in the larger of the two boxes, not in the collapsed one.
+    assert tracker.update([_hand('left', (200.0, 200.0), size=0.25)], 5 / 30.0).track_ids == [0]
+    assert tracker.update([_hand('right', (200.0, 200.0))], 6 / 30.0).track_ids == [0]
 
 
 def test_a_stamp_going_back_or_a_gap_resets_the_tracks():
