@@ -34,7 +34,7 @@ import numpy as np
 
 from ihoi_core.evaluation.metrics import nearest_distances, point_metrics, sample_surface
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
-from ihoi_core.fusion import FusionConfig
+from ihoi_core.fusion import FusionConfig, inside_iou
 from ihoi_core.geometry import invert_transform, transform_points
 from ihoi_core.sdf.meshing import mesh_from_grid
 
@@ -354,13 +354,14 @@ def oracle_fusion_f5(sequence, rows: list[tuple[int, _Frame]]) -> float:
 
 
 def bias_figures(sequence, grids: list[tuple[int, tuple | None]], points: int = 4000) -> dict:
-    """What averaging the per-frame grids can reach: their SDF at the true surface (wrist
-    frame, where the per-frame F@5 compares them), split into the part shared by all frames
+    """What averaging or choosing the per-frame grids can reach: their SDF at the true surface
+    (wrist frame, where the per-frame F@5 compares them), split into the part shared by all frames
     (the bias, which the average keeps) and the frame-to-frame part (which it removes).
     'within_5mm' is the share of the true surface where |SDF| < 5 mm: per frame, and of the
     frames' mean field (the limit of an average over many frames). 'f5_mean_field': F@5 of
     the mesh of that mean (truncated as the fusion does, every steady frame at weight 1, no
-    resets), against each frame's truth."""
+    resets), against each frame's truth; 'f5_medoid_field': the same of the steady frames'
+    medoid (the grid whose occupancy overlaps the others' most), chosen once the grasp is over."""
     rows = [(k, g) for k, g in grids if g is not None]
     if len(rows) < 2:
         return {}
@@ -371,24 +372,33 @@ def bias_figures(sequence, grids: list[tuple[int, tuple | None]], points: int = 
     bias = errors.mean(0)
     rms = (lambda v: float(np.sqrt((v ** 2).mean())))
     truncation = FusionConfig().truncation
-    mean_grid = np.mean([np.clip(g[0], -truncation, truncation) for _, g in rows], axis=0)
-    mirrored = rows[0][1][1]
-    f5 = []
-    mesh, _ = mesh_from_grid(mean_grid)
-    if mesh is not None and all(g[1] == mirrored for _, g in rows):
-        n_verts, faces = mesh
-        w_verts = n_verts.astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W
-        if mirrored:
-            w_verts, faces = w_verts @ np.diag([1.0, 1.0, -1.0]), faces[:, ::-1]
-        w_points = sample_surface(w_verts, faces, SURFACE_POINTS, np.random.default_rng(0))
-        f5 = [point_metrics(w_points, transform_points(sequence.w_T_o[k],
-                                                       sequence.o_surface))['f5']
-              for k, _ in rows]
-    return {'f5_mean_field': float(np.mean(f5)) if f5 else float('nan'),
+    clipped = [np.clip(g[0], -truncation, truncation) for _, g in rows]
+    insides = [(grid < 0).ravel() for grid in clipped]
+    overlaps = [sum(inside_iou(a, b) for b in insides) for a in insides]
+    medoid_grid = clipped[int(np.argmax(overlaps))]
+    same_side = all(g[1] == rows[0][1][1] for _, g in rows)
+    f5 = {name: _steady_f5(sequence, grid, rows) if same_side else float('nan')
+          for name, grid in (('mean', np.mean(clipped, axis=0)), ('medoid', medoid_grid))}
+    return {'f5_mean_field': f5['mean'], 'f5_medoid_field': f5['medoid'],
             'sdf_error_rms_mm': rms(errors), 'sdf_bias_rms_mm': rms(bias),
             'sdf_deviation_rms_mm': rms(errors - bias),
             'within_5mm_per_frame': float((np.abs(errors) < 5.0).mean()),
             'within_5mm_mean_field': float((np.abs(bias) < 5.0).mean())}
+
+
+def _steady_f5(sequence, grid: np.ndarray, rows: list[tuple[int, tuple]]) -> float:
+    """Mean F@5 (wrist frame) of one grid's mesh against the truth of each of `rows`' frames
+    (the side of the first row's hand)."""
+    mesh, _ = mesh_from_grid(grid)
+    if mesh is None:
+        return float('nan')
+    n_verts, faces = mesh
+    w_verts = n_verts.astype(np.float64) * NORM_HALF_SIZE_M + NORM_CENTER_W
+    if rows[0][1][1]:  # mirrored: a left hand's box
+        w_verts, faces = w_verts @ np.diag([1.0, 1.0, -1.0]), faces[:, ::-1]
+    w_points = sample_surface(w_verts, faces, SURFACE_POINTS, np.random.default_rng(0))
+    return float(np.mean([point_metrics(w_points, transform_points(
+        sequence.w_T_o[k], sequence.o_surface))['f5'] for k, _ in rows]))
 
 
 def evaluate_sequences(paths: list[Path], video_config, checkpoint: str = '',
@@ -459,6 +469,9 @@ def summary(sequences: list[dict]) -> dict:
         out['f5_ratio_mean_field'] = float(np.nanmean(
             [o.get('f5_mean_field', np.nan) / o['f5_per_frame'] for o in objects
              if o['f5_per_frame'] > 0]))
+        out['f5_ratio_medoid_field'] = float(np.nanmean(
+            [o.get('f5_medoid_field', np.nan) / o['f5_per_frame'] for o in objects
+             if o['f5_per_frame'] > 0]))
         out['f5_ratio_best_frame'] = float(np.nanmean(
             [o['f5_best_frame'] / o['f5_per_frame'] for o in objects if o['f5_per_frame'] > 0]))
         with_bias = [o for o in objects if 'sdf_bias_rms_mm' in o]
@@ -507,7 +520,8 @@ def format_report(report: dict) -> str:
                          f" -> {o['mesh_change_fused_mm']:.2f} mm (sampling floor "
                          f"{o['mesh_change_floor_per_frame_mm']:.2f}, "
                          f"{o['mesh_change_floor_fused_mm']:.2f}); mean field "
-                         f"{o.get('f5_mean_field', float('nan')):.3f}, best frame "
+                         f"{o.get('f5_mean_field', float('nan')):.3f}, medoid "
+                         f"{o.get('f5_medoid_field', float('nan')):.3f}, best frame "
                          f"{o['f5_best_frame']:.3f}; SDF at the true surface: error "
                          f"{o.get('sdf_error_rms_mm', float('nan')):.1f} mm RMS = bias "
                          f"{o.get('sdf_bias_rms_mm', float('nan')):.1f} + deviation "
@@ -530,7 +544,8 @@ def format_report(report: dict) -> str:
                      f"{m['f5_camera_ratio_oracle_fusion']:.2f}), mesh "
                      f"change ratio {m['mesh_change_ratio']:.2f}, above the sampling floor "
                      f"{m['mesh_change_ratio_above_floor']:.2f} (goal <= 0.3); ceiling: the mean "
-                     f"of all steady frames' grids {m['f5_ratio_mean_field']:.2f}x, the best "
+                     f"of all steady frames' grids {m['f5_ratio_mean_field']:.2f}x, their "
+                     f"medoid {m['f5_ratio_medoid_field']:.2f}x, the best "
                      f"single frame {m['f5_ratio_best_frame']:.2f}x; SDF at the true "
                      f"surface: bias {m['sdf_bias_rms_mm']:.1f} mm RMS, deviation "
                      f"{m['sdf_deviation_rms_mm']:.1f} mm (of {m['sdf_error_rms_mm']:.1f}); "

@@ -76,6 +76,18 @@ def test_bias_figures_split_a_shared_offset_from_the_frame_to_frame_part():
     assert 0.0 < out['f5_mean_field'] <= 1.0
 
 
+def test_the_medoid_field_is_a_typical_frame_not_an_outlier():
+    rng = np.random.default_rng(2)
+    radius_n, frames = 0.5, 5
+    o_surface, w_T_o = _centred_sphere(rng, radius_n, frames)
+    sequence = SimpleNamespace(o_surface=o_surface, w_T_o=w_T_o)
+    offsets_n = [0.0, 0.0, 0.0, 0.3, 0.3]  # the last two spheres are far too small
+    grids = [(k, (_sphere_grid(radius_n, offset), False)) for k, offset in enumerate(offsets_n)]
+    out = bias_figures(sequence, grids)
+    assert out['f5_medoid_field'] == pytest.approx(1.0, abs=0.01)
+    assert out['f5_mean_field'] < 0.9  # the average is pulled inwards by the outliers
+
+
 class _DepthProbe:
     """A stand-in VideoPipeline whose pipeline finds no hand and keeps the depth it is given."""
 
