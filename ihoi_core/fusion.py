@@ -108,16 +108,17 @@ class FusedObject:
         returns the fused grid."""
         cfg = self.config
         clipped = np.clip(grid, -cfg.truncation, cfg.truncation).astype(np.float32)
-        fused = self.grid
-        if fused is not None:
+        # The fused grid's signs, without dividing the weighted sum on every frame.
+        signs = self.chosen if cfg.method == 'medoid' else self.weighted_sum
+        if signs is not None:
             change = np.linalg.norm(articulation - self.articulation, axis=-1).mean()
-            if grid.shape != fused.shape or change > cfg.max_articulation_change_rad:
+            if grid.shape != signs.shape or change > cfg.max_articulation_change_rad:
                 self.reset()
-            elif occupancy_iou(clipped, fused) < cfg.min_occupancy_iou:
+            elif occupancy_iou(clipped, signs) < cfg.min_occupancy_iou:
                 self.low_overlap_frames += 1
                 if self.low_overlap_frames < cfg.min_low_overlap_frames:
                     self.left_out += 1
-                    return fused
+                    return self.grid
                 self.reset()
             else:
                 self.low_overlap_frames = 0
