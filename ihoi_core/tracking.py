@@ -9,6 +9,11 @@ A track not seen for up to `keep_lost_s` can also take back a hand with its id, 
 gate, when it is the only lost track of that side and the hand the only unmatched one of that
 side (a hand that left the image and came back). A stamp going backwards or a gap
 longer than `reset_gap_s` (a looping bag, a paused stream) drops every track.
+Where an aligned depth image placed both the hand and the track's last depth-placed hand, a
+wrist farther away than a hand moves in the time between (`wrist_gate_m` plus `wrist_speed_m_s`
+per second) adds to the cost: that tells apart two hands that overlap in the image at different
+distances, which the 2D keypoints cannot. It never rejects a match on its own, as a depth
+placement now and then fails by some centimetres (an occluder, collapsed keypoints).
 """
 from __future__ import annotations
 
@@ -35,6 +40,9 @@ class TrackerConfig:
     max_predict_s: float = 0.3  # constant-velocity prediction of a lost track up to this long
     velocity_smoothing: float = 0.5  # share of the newest frame in the velocity estimate
     reset_gap_s: float = 2.0  # a longer gap between frames (or a stamp going back) resets
+    wrist_gate_m: float = 0.05  # with depth: wrist motion that costs nothing, plus ...
+    wrist_speed_m_s: float = 0.5  # ... this much per second since the track's last depth wrist
+    wrist_cost_per_m: float = 50.0  # cost per metre beyond that (2 cm = a box of 2D motion)
 
 
 @dataclass
@@ -49,6 +57,8 @@ class Track:
     frames: int = 1  # frames it was seen in
     velocity_px_s: np.ndarray = field(default_factory=lambda: np.zeros(2))  # keypoint mean
     missed: int = 0  # frames since it was last seen
+    c_wrist_m: np.ndarray | None = None  # (3,) camera-frame wrist of its last depth-placed hand
+    wrist_stamp_s: float = 0.0  # ... and when that hand was seen
 
     def predicted(self, stamp_s: float, max_predict_s: float) -> np.ndarray:
         """(21, 2) keypoints expected at stamp_s (constant velocity, for max_predict_s)."""
@@ -64,6 +74,16 @@ class Assignment:
     new: list[bool]  # True where the track started (or restarted after a reset) in this frame
     reset: bool = False  # every track was dropped before this frame (time jump)
     ended: list[int] = field(default_factory=list)  # ids of tracks dropped in this frame
+
+
+def wrist_excess_m(track: Track, hand: HandResult, stamp_s: float, config: TrackerConfig
+                   ) -> float:
+    """How far (metres) the hand's wrist is beyond the reach of the track's last depth-placed
+    wrist, where depth placed both; 0 otherwise."""
+    if track.c_wrist_m is None or not hand.depth_used:
+        return 0.0
+    reach_m = config.wrist_gate_m + config.wrist_speed_m_s * (stamp_s - track.wrist_stamp_s)
+    return max(float(np.linalg.norm(hand.c_T_w[:3, 3] - track.c_wrist_m)) - reach_m, 0.0)
 
 
 def keypoint_cost(track: Track, hand: HandResult, side_penalty: float,
@@ -120,6 +140,8 @@ class HandTracker:
                                        + (1 - cfg.velocity_smoothing) * track.velocity_px_s)
             track.handedness, track.keypoints_2d = hand.handedness, hand.keypoints_2d
             track.box_size_px, track.last_seen_s = hand.box_size_px, stamp_s
+            if hand.depth_used:
+                track.c_wrist_m, track.wrist_stamp_s = hand.c_T_w[:3, 3].copy(), stamp_s
             track.frames += 1
             track.missed = -1  # 0 after the increment below
         for track in self.tracks.values():
@@ -139,7 +161,9 @@ class HandTracker:
         cost = np.array([[keypoint_cost(t, h, cfg.side_penalty, e) + cfg.missed_penalty * t.missed
                           for t, e in zip(tracks, expected)] for h in hands])
         gates = np.array([cfg.gate * (1.0 + cfg.gate_growth * t.missed) for t in tracks])
-        cost = np.where(cost <= gates[None], cost, _NO_MATCH)
+        wrist = np.array([[cfg.wrist_cost_per_m * wrist_excess_m(t, h, stamp_s, cfg)
+                           for t in tracks] for h in hands])
+        cost = np.where(cost <= gates[None], cost + wrist, _NO_MATCH)
         for row, col in zip(*linear_sum_assignment(cost)):
             if cost[row, col] < _NO_MATCH:
                 ids[row] = tracks[col].track_id

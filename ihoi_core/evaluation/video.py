@@ -12,7 +12,8 @@ fitted hand by its 2D keypoints) it reports:
   often larger than the motion, so the raw fits' lag against the truth is not 0 either: the
   filter's own lag is also measured against the raw fits it was given ('vs raw');
 - id switches: changes of the matched track id along a true hand (a new id after leaving the
-  image counts);
+  image counts), and the frames it carried another id than its most frequent one (a one-frame
+  mix-up is 2 switches and 1 frame; another hand's id kept for a while is many frames);
 - object ('grasp' and 'turn' sequences, steady part): F@5 in the wrist frame per frame (raw)
   and fused, and the mesh's frame-to-frame change (Chamfer between consecutive meshes, mm);
 - the object an asynchronous object stage would publish (VideoConfig.object_async): the fused
@@ -227,7 +228,16 @@ def hand_figures(truth, frames: list) -> dict:
     ids = [frames[k].track_id for k in idx]
     out['track_ids'] = sorted(set(ids))
     out['id_switches'] = int(sum(a != b for a, b in zip(ids, ids[1:])))
+    out['frames_off_id'] = frames_off_id(ids)
     return out
+
+
+def frames_off_id(ids: list[int]) -> int:
+    """Frames whose id is not the most frequent one of the sequence (ties: the first seen)."""
+    if not ids:
+        return 0
+    main = max(dict.fromkeys(ids), key=ids.count)
+    return sum(i != main for i in ids)
 
 
 def object_figures(sequence, frames: list) -> dict:
@@ -450,6 +460,7 @@ def summary(sequences: list[dict]) -> dict:
            'id_switches': int(sum(h.get('id_switches', 0) for h in hands)),
            'id_switches_two_hands': int(sum(h.get('id_switches', 0) for s in sequences
                                             if len(s['hands']) > 1 for h in s['hands'])),
+           'frames_off_id': int(sum(h.get('frames_off_id', 0) for h in hands)),
            'update_ms_median': float(np.median([s['update_ms_median'] for s in sequences])),
            'skipped_mesh_ms_median': float(np.median([s.get('skipped_mesh_ms_median', 0.0)
                                                       for s in sequences]))}
@@ -507,7 +518,8 @@ def format_report(report: dict) -> str:
                 f" lag joints {h['joint_lag_raw']:+.2f} -> {h['joint_lag_filtered']:+.2f}, wrist "
                 f"{h['wrist_lag_raw']:+.2f} -> {h['wrist_lag_filtered']:+.2f} frames (vs raw "
                 f"{h['joint_lag_vs_raw']:+.2f}, {h['wrist_lag_vs_raw']:+.2f}); ids "
-                f"{h['track_ids']}, {h['id_switches']} switches")
+                f"{h['track_ids']}, {h['id_switches']} switches, {h['frames_off_id']} frames on "
+                f"another id")
         o = s['object']
         if o:
             lines.append(f"  object over {o['steady_frames']} steady frames: F@5 per frame "
@@ -535,7 +547,8 @@ def format_report(report: dict) -> str:
                  f"{m['wrist_lag_filtered']:+.2f} frames (raw {m['joint_lag_raw']:+.2f}, "
                  f"{m['wrist_lag_raw']:+.2f}; filtered vs raw {m['joint_lag_vs_raw']:+.2f}, "
                  f"{m['wrist_lag_vs_raw']:+.2f}; goal <= 1); id switches {m['id_switches']} (two-"
-                 f"hand sequences {m['id_switches_two_hands']}; goal 0); update "
+                 f"hand sequences {m['id_switches_two_hands']}; goal 0), {m['frames_off_id']} "
+                 f"frames on another id; update "
                  f"{m['update_ms_median']:.1f} ms/frame median (goal <= 10), per-frame meshing "
                  f"skipped {m['skipped_mesh_ms_median']:.1f} ms")
     if 'f5_ratio' in m:

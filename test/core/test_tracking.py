@@ -7,10 +7,16 @@ from ihoi_core.types import HandResult
 _TEMPLATE = np.random.default_rng(0).uniform(-40.0, 40.0, (21, 2))  # a hand box of ~80 px
 
 
-def _hand(side: str, centre_px, score: float = 0.95, size: float = 1.0) -> HandResult:
+def _hand(side: str, centre_px, score: float = 0.95, size: float = 1.0,
+          c_wrist_m=None) -> HandResult:
+    """A hand at centre_px; with c_wrist_m, placed there by depth."""
     keypoints = size * _TEMPLATE + np.asarray(centre_px, float)
-    return HandResult(side, score, np.zeros((15, 3)), 1.0, np.eye(4), keypoints,
-                      np.zeros((21, 3)), 0.0, np.zeros((0, 3)), np.zeros((0, 3), np.int32))
+    c_T_w = np.eye(4)
+    if c_wrist_m is not None:
+        c_T_w[:3, 3] = c_wrist_m
+    return HandResult(side, score, np.zeros((15, 3)), 1.0, c_T_w, keypoints,
+                      np.zeros((21, 3)), 0.0, np.zeros((0, 3)), np.zeros((0, 3), np.int32),
+                      depth_used=c_wrist_m is not None)
 
 
 def test_two_crossing_hands_keep_their_ids():
@@ -66,6 +72,39 @@ def test_a_hand_hidden_behind_the_other_is_found_again_where_its_motion_leads():
         ids.append(tracker.update(hands, k / 30.0).track_ids)
     assert all(frame == [0, 1] for frame in ids if len(frame) == 2)
     assert all(frame == [0] for frame in ids if len(frame) == 1)
+
+
+def _overlapping_hands(depth: bool) -> list[list[int]]:
+    """A near right hand seen once, then only a far left hand moving towards it; where they
+    overlap in the image, the one detection is the near hand (crossing_3 of docs/video.md)."""
+    near, far = ((0.0, 0.0, 0.75), (0.0, 0.0, 0.90)) if depth else (None, None)
+    tracker = HandTracker()
+    ids = [tracker.update([_hand('right', (220.0, 200.0), c_wrist_m=near),
+                           _hand('left', (300.0, 200.0), c_wrist_m=far)], 0.0).track_ids]
+    for k in range(1, 12):
+        ids.append(tracker.update([_hand('left', (300.0 - 5.0 * k, 200.0), c_wrist_m=far)],
+                                  k / 30.0).track_ids)
+    for k in range(12, 16):  # MediaPipe's one detection is on the near hand, its side flipping
+        side = 'left' if k % 2 else 'right'
+        ids.append(tracker.update([_hand(side, (240.0 + 2.0 * k, 200.0), c_wrist_m=near)],
+                                  k / 30.0).track_ids)
+    return ids
+
+
+def test_with_depth_a_detection_passing_to_the_nearer_hand_keeps_the_ids_apart():
+    ids = _overlapping_hands(depth=True)
+    assert ids[0] == [0, 1] and all(frame == [1] for frame in ids[1:12])
+    assert all(frame == [0] for frame in ids[12:])  # the near right hand's id, not the far one's
+    # Without depth nothing in the image tells them apart: the far hand's track takes it.
+    assert all(frame == [1] for frame in _overlapping_hands(depth=False)[12:])
+
+
+def test_a_depth_placement_that_fails_for_a_while_keeps_the_id():
+    tracker = HandTracker()
+    for k in range(20):  # from frame 10 on the depth puts the wrist 10 cm off (an occluder)
+        wrist = (0.0, 0.0, 0.6 if k < 10 else 0.5)
+        assert tracker.update([_hand('right', (200.0, 200.0), c_wrist_m=wrist)],
+                              k / 30.0).track_ids == [0]
 
 
 def test_a_jump_beyond_the_gate_is_a_new_track():

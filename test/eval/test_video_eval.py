@@ -4,8 +4,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ihoi_core.evaluation.video import (_Frame, bias_figures, lag_frames, match_truth,
-                                        oracle_fusion_f5, run_sequence, second_difference_rms)
+from ihoi_core.evaluation.video import (_Frame, bias_figures, frames_off_id, lag_frames,
+                                        match_truth, oracle_fusion_f5, run_sequence,
+                                        second_difference_rms)
 from ihoi_core.types import CameraIntrinsics
 from ihoi_core.frames import NORM_CENTER_W, NORM_HALF_SIZE_M
 from ihoi_core.sdf.meshing import grid_axis
@@ -27,6 +28,12 @@ def test_second_difference_rms_of_a_ramp_is_zero_and_of_alternation_is_two():
     alternating = np.array([0.0, 1.0] * 5)[:, None]
     assert second_difference_rms(alternating, [slice(0, 10)]) == pytest.approx(2.0)
     assert np.isnan(second_difference_rms(ramp, [slice(0, 2)]))
+
+
+def test_frames_off_id_tell_a_one_frame_mix_up_from_a_hand_carried_under_another_id():
+    assert frames_off_id([0] * 10 + [1] + [0] * 10) == 1  # 2 switches, 1 frame
+    assert frames_off_id([1] * 3 + [0] * 7 + [2] * 8) == 10  # 2 switches, 10 frames
+    assert frames_off_id([4, 4, 5, 5]) == 2 and frames_off_id([]) == 0
 
 
 def test_truth_is_matched_one_to_one():
